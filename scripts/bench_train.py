@@ -1,0 +1,161 @@
+"""Benchmark: one training step at 320x192, batch 4, 3 frames (issue "Training", part 5).
+
+For each loss mode (paper, vid2depth) and precision (float32, mixed_bfloat16) it times the
+compiled train step on random data (the reader is not involved: scripts/bench_data.py measures
+it), and prints seconds/step, images/s, peak memory, the step's FLOPs counted from the traced
+graph (every Conv2D, Conv2DBackpropInput, Conv2DBackpropFilter and MatMul, forward and backward),
+and the share of this machine's matmul peak, measured in the same run.
+
+  .venv/bin/python scripts/bench_train.py [--steps=5] [--modes=paper,vid2depth]
+      [--precisions=float32,mixed_bfloat16] [--height=192 --width=320 --batch_size=4]
+      [--icp_weight=0.1]   # also time the step with the 3D loss on
+"""
+
+import argparse
+import os
+import resource
+import sys
+import time
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+os.environ.setdefault('TF_CPP_MIN_LOG_LEVEL', '2')
+
+import numpy as np  # pylint: disable=g-import-not-at-top
+import tensorflow as tf
+
+from vid2depth_indoor import config as config_lib
+from vid2depth_indoor import train_lib
+from vid2depth_indoor import model as model_lib
+from vid2depth_indoor.geometry import intrinsics as intrinsics_lib
+
+
+def matmul_peak(dtype, n=4096, repeats=8) -> float:
+  """Best-of-repeats FLOP/s of an n x n x n matmul (the roofline we compare against)."""
+  a = tf.cast(tf.random.normal([n, n]), dtype)
+  b = tf.cast(tf.random.normal([n, n]), dtype)
+  f = tf.function(lambda x, y: tf.matmul(x, y))
+  f(a, b).numpy()
+  best = float('inf')
+  for _ in range(repeats):
+    t0 = time.perf_counter()
+    f(a, b).numpy()
+    best = min(best, time.perf_counter() - t0)
+  return 2.0 * n ** 3 / best
+
+
+def graph_flops(concrete_fn) -> float:
+  """FLOPs of the conv/matmul work in a traced function (2 per multiply-add)."""
+  total = 0.0
+
+  def shape(t):
+    return [int(d) if d is not None else 0 for d in t.shape.as_list()]
+
+  graphs = [concrete_fn.graph] + [f.graph for f in getattr(concrete_fn.graph, '_functions', {}).values()
+                                  if hasattr(f, 'graph')]
+  for graph in graphs:
+    for op in graph.get_operations():
+      if op.type == 'Conv2D':
+        kh, kw, cin, _ = shape(op.inputs[1])
+        total += 2.0 * np.prod(shape(op.outputs[0])) * kh * kw * cin
+      elif op.type in ('Conv2DBackpropInput', 'Conv2DBackpropFilter'):
+        filt = shape(op.inputs[1]) if op.type == 'Conv2DBackpropInput' else None
+        out_backprop = shape(op.inputs[2])
+        if filt is None:  # BackpropFilter: inputs are (input, filter_sizes, out_backprop).
+          filt_sizes = tf.get_static_value(op.inputs[1])
+          kh, kw, cin, _ = [int(v) for v in filt_sizes]
+        else:
+          kh, kw, cin, _ = filt
+        total += 2.0 * np.prod(out_backprop) * kh * kw * cin
+      elif op.type in ('MatMul', 'BatchMatMulV2', 'BatchMatMulV3'):
+        a = shape(op.inputs[0])
+        b = shape(op.inputs[1])
+        ta = op.get_attr('transpose_a') if op.type == 'MatMul' else op.get_attr('adj_x')
+        tb = op.get_attr('transpose_b') if op.type == 'MatMul' else op.get_attr('adj_y')
+        m = a[-1] if ta else a[-2]
+        k = a[-2] if ta else a[-1]
+        n = b[-2] if tb else b[-1]
+        batch = np.prod(a[:-2]) if len(a) > 2 else 1
+        total += 2.0 * batch * m * k * n
+  return total
+
+
+def random_batch(height, width, seq_length, batch_size, seed=0):
+  rng = np.random.default_rng(seed)
+  # Smooth random images so that warps and SSIM see realistic gradients.
+  small = rng.uniform(0, 1, size=(batch_size, height // 8, width // 8, 3 * seq_length))
+  stack = tf.image.resize(small.astype(np.float32), [height, width], method='bilinear')
+  k = np.array([[0.84 * width, 0, width / 2], [0, 1.12 * height, height / 2], [0, 0, 1]],
+               np.float32)
+  k = tf.constant(np.tile(k[None], [batch_size, 1, 1]))
+  pyramid = intrinsics_lib.intrinsics_pyramid(k, config_lib.NUM_SCALES)
+  return {'image_stack': tf.clip_by_value(stack, 0, 1), 'intrinsics': pyramid,
+          'intrinsics_inv': intrinsics_lib.invert_intrinsics(pyramid)}
+
+
+def time_step(mode, precision, args):
+  experiment = config_lib.ExperimentConfig(
+      data=config_lib.DataConfig(img_height=args.height, img_width=args.width,
+                                 batch_size=args.batch_size, seq_length=3),
+      model=config_lib.ModelConfig(precision=precision),
+      loss=config_lib.LossConfig(loss_mode=mode, icp_weight=args.icp_weight,
+                                 smooth_weight=0.15 if mode == 'paper' else 0.05))
+  model = train_lib.build_model(experiment)
+  optimizer = model_lib.make_optimizer(experiment.train)
+  model.compile(optimizer=optimizer)
+  optimizer.build(model.trainable_variables)
+  batch = random_batch(args.height, args.width, 3, args.batch_size)
+  step = tf.function(model.train_step, jit_compile=args.xla)
+  t0 = time.perf_counter()
+  step(batch)[0]['total'].numpy()
+  first = time.perf_counter() - t0
+  flops = graph_flops(step.get_concrete_function(batch))
+  times = []
+  for _ in range(args.steps):
+    t0 = time.perf_counter()
+    step(batch)[0]['total'].numpy()
+    times.append(time.perf_counter() - t0)
+  return {'mode': mode, 'precision': precision, 'first': first, 'median': float(np.median(times)),
+          'min': float(np.min(times)), 'flops': flops}
+
+
+def main():
+  parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+  parser.add_argument('--steps', type=int, default=5)
+  parser.add_argument('--modes', default='paper,vid2depth')
+  parser.add_argument('--precisions', default='float32,mixed_bfloat16')
+  parser.add_argument('--height', type=int, default=192)
+  parser.add_argument('--width', type=int, default=320)
+  parser.add_argument('--batch_size', type=int, default=4)
+  parser.add_argument('--icp_weight', type=float, default=0.0)
+  parser.add_argument('--xla', action='store_true', help='compile the step with XLA')
+  args = parser.parse_args()
+
+  print(f'TensorFlow {tf.__version__}; {os.cpu_count()} CPUs; '
+        f'{args.width}x{args.height}, batch {args.batch_size}, 3 frames, '
+        f'icp_weight {args.icp_weight}, xla {args.xla}')
+  peaks = {'float32': matmul_peak(tf.float32), 'mixed_bfloat16': matmul_peak(tf.bfloat16)}
+  print(f'measured matmul peak: float32 {peaks["float32"] / 1e9:.0f} GFLOP/s, '
+        f'bfloat16 {peaks["mixed_bfloat16"] / 1e9:.0f} GFLOP/s (4096^3, best of 8)')
+  rows = []
+  for mode in args.modes.split(','):
+    for precision in args.precisions.split(','):
+      r = time_step(mode, precision, args)
+      rows.append(r)
+      print(f'  {mode:9s} {precision:15s} done ({args.steps} timed steps)', flush=True)
+  peak_rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+  print()
+  print('| loss mode | precision | s/step (median) | s/step (min) | images/s | GFLOP/step | '
+        'GFLOP/s | share of fp32 peak | share of own-dtype peak | first step (trace) s |')
+  print('|---|---|---|---|---|---|---|---|---|---|')
+  for r in rows:
+    images = args.batch_size * 3 / r['median']
+    rate = r['flops'] / r['median']
+    print(f'| {r["mode"]} | {r["precision"]} | {r["median"]:.3f} | {r["min"]:.3f} | '
+          f'{images:.1f} | {r["flops"] / 1e9:.1f} | {rate / 1e9:.0f} | '
+          f'{100 * rate / peaks["float32"]:.0f}% | {100 * rate / peaks[r["precision"]]:.0f}% | '
+          f'{r["first"]:.1f} |')
+  print(f'\npeak resident memory of this process: {peak_rss:.0f} MiB')
+
+
+if __name__ == '__main__':
+  main()

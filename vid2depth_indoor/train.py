@@ -1,0 +1,67 @@
+"""Trains vid2depth_indoor: the paper's loss (default) or vid2depth's own (--loss_mode=vid2depth).
+
+  python vid2depth_indoor/train.py --flagfile=vid2depth_indoor/flagfiles/tum_paper.flags \
+      --data_dir=<gen_data output> --checkpoint_dir=<where checkpoints go>
+
+Flags keep vid2depth's names; defaults come from vid2depth_indoor/config.py (INTERFACES.md).
+Rerunning with the same --checkpoint_dir resumes from its latest checkpoint. Ctrl-C saves a
+checkpoint first. A NaN/Inf loss stops the run, keeping the last good checkpoint.
+"""
+
+import os
+import sys
+
+if __package__ in (None, ''):
+  # `python vid2depth_indoor/train.py`: make the repository root importable, not this folder.
+  sys.path[0] = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+from absl import app
+from absl import flags
+
+from vid2depth_indoor import app_flags
+from vid2depth_indoor import config as config_lib
+
+FLAGS = flags.FLAGS
+
+_DATA_FIELDS = ('data_dir', 'img_height', 'img_width', 'seq_length', 'batch_size', 'flip_images',
+                'augment', 'shuffle_buffer', 'num_parallel_calls')
+app_flags.define_flags(config_lib.DataConfig, _DATA_FIELDS)
+app_flags.define_flags(config_lib.ModelConfig, ('legacy_mode', 'precision'))
+app_flags.define_flags(config_lib.LossConfig)
+app_flags.define_flags(config_lib.TrainConfig)
+flags.mark_flags_as_required(['data_dir', 'checkpoint_dir'])
+
+
+def experiment_from_flags() -> config_lib.ExperimentConfig:
+  """The one place where train.py's flags become a config."""
+  data = app_flags.section_from_flags(config_lib.DataConfig, _DATA_FIELDS, seed=FLAGS.seed)
+  model = app_flags.section_from_flags(config_lib.ModelConfig, ('legacy_mode', 'precision'))
+  loss = app_flags.section_from_flags(config_lib.LossConfig)
+  train = app_flags.section_from_flags(config_lib.TrainConfig)
+  return config_lib.ExperimentConfig(data=data, model=model, loss=loss, train=train)
+
+
+def main(argv):
+  if len(argv) > 1:
+    app_flags.fail(f'unexpected arguments {argv[1:]}; flags look like --name=value')
+  try:
+    experiment = experiment_from_flags()
+  except config_lib.ConfigError as e:
+    app_flags.fail(str(e))
+  # TensorFlow is imported only once the flags are known to be good: --help stays fast.
+  from vid2depth_indoor import train_lib  # pylint: disable=import-outside-toplevel
+  try:
+    result = train_lib.train(experiment)
+  except train_lib.TrainingError as e:
+    app_flags.fail(str(e))
+  except KeyboardInterrupt:
+    app_flags.fail('interrupted; rerun the same command to resume from the saved checkpoint', 130)
+  print(f'final losses: ' + ' '.join(f'{k}={v:.4f}' for k, v in result.last_terms.items()))
+
+
+def run():
+  app.run(main, argv=app_flags.expand_flagfiles(sys.argv))
+
+
+if __name__ == '__main__':
+  run()

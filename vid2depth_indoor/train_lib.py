@@ -1,0 +1,357 @@
+"""The training loop: optimizer, checkpoints (atomic, resumable), summaries, progress, NaN guard.
+
+`train(experiment)` is what `train.py` runs. A checkpoint directory holds the checkpoints (model
+and optimizer state, step counter), `config.json` and the TensorBoard events (INTERFACES.md).
+Restarting with the same checkpoint directory resumes from the latest checkpoint with the step
+count and Adam's moments intact (vid2depth saved neither optimizer slot; see the README).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import json
+import math
+import os
+import random
+import time
+from typing import Callable, Dict, Iterator, Optional
+
+import keras
+import numpy as np
+import tensorflow as tf
+
+from vid2depth_indoor import config as config_lib
+from vid2depth_indoor import model as model_lib
+
+LogFn = Callable[[str], None]
+
+# Config fields that fix the shapes of the variables: a resumed run must agree on them.
+_SHAPE_FIELDS = (('data', 'img_height'), ('data', 'img_width'), ('data', 'seq_length'),
+                 ('model', 'legacy_mode'))
+
+
+class TrainingError(RuntimeError):
+  """Training cannot start or had to stop (the message says why and what to do)."""
+
+
+class TrainingDivergedError(TrainingError):
+  """A loss term became NaN or Inf; nothing was saved after the last good checkpoint."""
+
+
+@dataclasses.dataclass
+class TrainResult:
+  """What a finished (or stopped) run reports."""
+  checkpoint_dir: str
+  start_step: int
+  final_step: int
+  last_checkpoint: Optional[str]
+  last_terms: Dict[str, float]
+  steps_per_second: float
+  batch_norm_gap_before: Optional[float] = None
+  batch_norm_gap_after: Optional[float] = None
+
+
+@contextlib.contextmanager
+def precision_policy(precision: str):
+  """Sets Keras' global dtype policy while the networks are built (then restores it).
+
+  Under 'mixed_bfloat16' only layers built inside the block compute in bfloat16; their
+  variables stay float32 and the networks cast their outputs to float32, so the geometry, the
+  sampler, the losses and the ICP inputs stay float32.
+  """
+  previous = keras.config.dtype_policy()
+  keras.config.set_dtype_policy('mixed_bfloat16' if precision == 'mixed_bfloat16' else 'float32')
+  try:
+    yield
+  finally:
+    keras.config.set_dtype_policy(previous)
+
+
+def set_seeds(seed: int) -> None:
+  """vid2depth seeds TF, NumPy and Python's random with the same number (8964)."""
+  random.seed(seed)
+  np.random.seed(seed)
+  tf.random.set_seed(seed)
+
+
+def build_model(experiment: config_lib.ExperimentConfig) -> model_lib.Vid2DepthModel:
+  """Builds both networks (all variables created) under the experiment's precision."""
+  with precision_policy(experiment.model.precision):
+    model = model_lib.Vid2DepthModel(experiment)
+    model.build_networks()
+  return model
+
+
+def check_icp_available(experiment: config_lib.ExperimentConfig) -> None:
+  """With icp_weight > 0 the 3D loss needs the compiled ICP op: fail at start-up, not mid-run."""
+  if experiment.loss.icp_weight <= 0:
+    return
+  try:
+    from vid2depth_indoor.ops import icp  # pylint: disable=import-outside-toplevel
+    icp.load_library()
+  except ImportError as e:
+    raise TrainingError(f'--icp_weight={experiment.loss.icp_weight} needs the ICP op: {e} '
+                        '(or train with --icp_weight=0)') from e
+
+
+def check_resume_config(experiment: config_lib.ExperimentConfig, checkpoint_dir: str,
+                        log: LogFn) -> None:
+  """Refuses to resume a run whose saved config has differently shaped networks."""
+  path = os.path.join(checkpoint_dir, config_lib.CONFIG_FILENAME)
+  if not os.path.exists(path):
+    return
+  try:
+    with open(path) as f:
+      saved = json.load(f)
+  except ValueError:
+    log(f'warning: {path} is unreadable; it will be rewritten')
+    return
+  new = experiment.to_dict()
+  for section, name in _SHAPE_FIELDS:
+    old_value = saved.get(section, {}).get(name)
+    if old_value is not None and old_value != new[section][name]:
+      raise TrainingError(
+          f'{checkpoint_dir} holds a run with {name}={old_value}, but this run has '
+          f'{name}={new[section][name]}; use another --checkpoint_dir or the same {name}')
+  changed = sorted(f'{s}.{k}' for s in new for k in new[s]
+                   if s in saved and k in saved[s] and saved[s][k] != new[s][k])
+  if changed:
+    log(f'note: config differs from the saved run in {", ".join(changed)}; '
+        'config.json is rewritten with this run\'s values')
+
+
+def total_steps(experiment: config_lib.ExperimentConfig, steps_per_epoch: int) -> int:
+  t = experiment.train
+  return t.epochs * steps_per_epoch if t.epochs > 0 else t.train_steps
+
+
+def _format_eta(seconds: float) -> str:
+  if not math.isfinite(seconds):
+    return '?'
+  seconds = int(seconds)
+  h, rem = divmod(seconds, 3600)
+  m, s = divmod(rem, 60)
+  return f'{h}h{m:02d}m' if h else f'{m}m{s:02d}s'
+
+
+def _normalise_for_image(x: tf.Tensor) -> tf.Tensor:
+  """Scales a [B, H, W, C] map to [0, 1] per image for tf.summary.image."""
+  x = tf.cast(x, tf.float32)
+  lo = tf.reduce_min(x, axis=[1, 2, 3], keepdims=True)
+  hi = tf.reduce_max(x, axis=[1, 2, 3], keepdims=True)
+  return (x - lo) / tf.maximum(hi - lo, 1e-12)
+
+
+def write_summaries(writer, step: int, terms: Dict[str, float], maps: Dict[str, tf.Tensor],
+                    outputs: model_lib.ModelOutput, image_stack: tf.Tensor,
+                    steps_per_second: float, max_images: int = 2) -> None:
+  """Scalars for every loss term; disparity, warp and mask images; ego-motion histograms."""
+  with writer.as_default(step=step):
+    for name, value in terms.items():
+      tf.summary.scalar(f'loss/{name}', value)
+    tf.summary.scalar('speed/steps_per_second', steps_per_second)
+    seq_length = len(outputs.disparities)
+    for i in range(seq_length):
+      tf.summary.image(f'input/frame{i}', image_stack[:max_images, ..., 3 * i:3 * i + 3],
+                       max_outputs=max_images)
+      for s, disp in enumerate(outputs.disparities[i]):
+        tf.summary.image(f'disparity/frame{i}/s{s}', _normalise_for_image(disp[:max_images]),
+                         max_outputs=max_images)
+        tf.summary.histogram(f'disparity_hist/frame{i}/s{s}', disp)
+    for name, value in sorted(maps.items()):
+      if value.shape.rank == 4 and value.shape[-1] in (1, 3):
+        image = value[:max_images]
+        image = tf.clip_by_value(image, 0.0, 1.0) if value.shape[-1] == 3 else (
+            _normalise_for_image(image))
+        tf.summary.image(name, image, max_outputs=max_images)
+      else:
+        tf.summary.histogram(name, value)
+    names = ('tx', 'ty', 'tz', 'rx', 'ry', 'rz')
+    for k in range(outputs.egomotion.shape[1]):
+      for j, name in enumerate(names):
+        tf.summary.histogram(f'egomotion/{k}/{name}', outputs.egomotion[:, k, j])
+  writer.flush()
+
+
+def make_checkpoint(model: model_lib.Vid2DepthModel, optimizer, step: tf.Variable):
+  return tf.train.Checkpoint(model=model, optimizer=optimizer, step=step)
+
+
+def restore_pretrained(model: model_lib.Vid2DepthModel, path: str, log: LogFn) -> None:
+  """Starts from the variables of `path`: one of our checkpoints (or its directory)."""
+  if os.path.isdir(path):
+    latest = tf.train.latest_checkpoint(path)
+    if latest is None:
+      raise TrainingError(f'--pretrained_ckpt={path}: no checkpoint in this directory')
+    path = latest
+  try:
+    reader = tf.train.load_checkpoint(path)
+  except (tf.errors.NotFoundError, tf.errors.DataLossError, ValueError) as e:
+    raise TrainingError(f'--pretrained_ckpt={path}: not a readable checkpoint ({e})') from e
+  keys = reader.get_variable_to_shape_map()
+  if any(k.startswith('depth_prediction/') or k.startswith('pose_exp_net/') for k in keys):
+    from vid2depth_indoor import checkpoint_import  # pylint: disable=import-outside-toplevel
+    checkpoint_import.load_into_networks(path, model.depth_net, model.egomotion_net, log=log)
+    return
+  status = tf.train.Checkpoint(model=model).restore(path)
+  status.expect_partial()
+  log(f'initialised from {path} (model variables; optimizer and step start fresh)')
+
+
+def train(experiment: config_lib.ExperimentConfig, log: LogFn = print,
+          max_steps_this_run: Optional[int] = None) -> TrainResult:
+  """Trains (or resumes training) as the experiment config says.
+
+  Args:
+    experiment: the full config; experiment.train.checkpoint_dir must be set.
+    log: where progress lines go.
+    max_steps_this_run: stop after this many steps even if train_steps is not reached (tests
+      use it to simulate an interrupted run).
+
+  Returns:
+    A TrainResult.
+
+  Raises:
+    TrainingError: bad configuration or data (one-line message).
+    TrainingDivergedError: a loss term became NaN or Inf.
+  """
+  from vid2depth_indoor.data import reader  # pylint: disable=import-outside-toplevel
+
+  t = experiment.train
+  if not t.checkpoint_dir:
+    raise TrainingError('no checkpoint directory given (--checkpoint_dir)')
+  checkpoint_dir = t.checkpoint_dir
+  os.makedirs(checkpoint_dir, exist_ok=True)
+  check_icp_available(experiment)
+  try:
+    steps_per_epoch = reader.steps_per_epoch(experiment.data)
+  except (ValueError, OSError) as e:
+    raise TrainingError(str(e)) from e
+  if steps_per_epoch < 1:
+    raise TrainingError(f'{experiment.data.data_dir}/train.txt has fewer snippets than one batch '
+                        f'of {experiment.data.batch_size}; lower --batch_size or add data')
+  goal = total_steps(experiment, steps_per_epoch)
+  check_resume_config(experiment, checkpoint_dir, log)
+  config_lib.save_config(experiment, checkpoint_dir)
+
+  set_seeds(t.seed)
+  model = build_model(experiment)
+  optimizer = model_lib.make_optimizer(t)
+  model.compile(optimizer=optimizer)
+  optimizer.build(model.trainable_variables)
+  step = tf.Variable(0, dtype=tf.int64, trainable=False, name='global_step')
+  checkpoint = make_checkpoint(model, optimizer, step)
+  manager = tf.train.CheckpointManager(checkpoint, checkpoint_dir, max_to_keep=t.keep_checkpoints,
+                                       checkpoint_name='model')
+  if manager.latest_checkpoint:
+    checkpoint.restore(manager.latest_checkpoint).assert_existing_objects_matched()
+    log(f'resuming from {manager.latest_checkpoint} at step {int(step.numpy())}')
+  elif t.pretrained_ckpt:
+    restore_pretrained(model, t.pretrained_ckpt, log)
+  start_step = int(step.numpy())
+
+  # Reseed per start so that a resumed run does not replay the first run's batches.
+  data_config = dataclasses.replace(experiment.data, seed=experiment.data.seed + start_step)
+  try:
+    dataset = reader.make_dataset(data_config, num_scales=config_lib.NUM_SCALES, training=True)
+    batches: Iterator = iter(dataset)
+  except (ValueError, OSError) as e:
+    raise TrainingError(str(e)) from e
+
+  train_step = tf.function(model.train_step)
+  writer = tf.summary.create_file_writer(checkpoint_dir)
+  save_freq = t.save_freq if t.save_freq > 0 else steps_per_epoch
+  stop_at = goal if max_steps_this_run is None else min(goal, start_step + max_steps_this_run)
+  log(f'training {experiment.loss.loss_mode} mode at {experiment.data.img_width}x'
+      f'{experiment.data.img_height}, batch {experiment.data.batch_size}, '
+      f'{experiment.data.seq_length} frames, precision {experiment.model.precision}: steps '
+      f'{start_step} -> {goal} ({steps_per_epoch} steps/epoch, checkpoint every {save_freq})')
+
+  last_terms: Dict[str, float] = {}
+  last_saved = manager.latest_checkpoint
+  timer_start = time.perf_counter()
+  timed_steps = 0
+  rate = float('nan')
+  current = start_step
+  try:
+    while current < stop_at:
+      try:
+        batch = next(batches)
+      except tf.errors.InvalidArgumentError as e:
+        raise TrainingError(f'reading training data failed: {e.message.splitlines()[0]}') from e
+      terms, maps, outputs = train_step(batch)
+      step.assign_add(1)
+      current += 1
+      values = {name: float(v) for name, v in terms.items()}
+      bad = [name for name, v in values.items() if not math.isfinite(v)]
+      if bad:
+        raise TrainingDivergedError(
+            f'step {current}: loss term{"s" if len(bad) > 1 else ""} '
+            f'{", ".join(repr(b) for b in bad)} became '
+            f'{"/".join(sorted({str(values[b]) for b in bad}))}; stopped without saving. '
+            f'The last good checkpoint is {last_saved or "(none)"}; lower --learning_rate or '
+            'check the data, then rerun to resume from it')
+      last_terms = values
+      if current == start_step + 1:
+        timer_start = time.perf_counter()  # The first step traces the graph: not timed.
+        timed_steps = 0
+      else:
+        timed_steps += 1
+        rate = timed_steps / max(time.perf_counter() - timer_start, 1e-9)
+      if current % t.summary_freq == 0 or current == start_step + 1 or current == stop_at:
+        eta = (stop_at - current) / rate if rate > 0 else float('nan')
+        detail = ' '.join(f'{k} {v:.4f}' for k, v in values.items() if k != 'total')
+        log(f'step {current}/{goal} | {rate:.2f} steps/s | loss {values["total"]:.4f} '
+            f'({detail}) | ETA {_format_eta(eta)}')
+        write_summaries(writer, current, values, maps, outputs, batch['image_stack'],
+                        rate if math.isfinite(rate) else 0.0)
+      if current % save_freq == 0 and current < stop_at:
+        last_saved = manager.save(checkpoint_number=current)
+  except KeyboardInterrupt:
+    log(f'interrupted at step {current}; saving a checkpoint before exiting')
+    if current > start_step:
+      last_saved = manager.save(checkpoint_number=current)
+    raise
+  if current > start_step or manager.latest_checkpoint is None:
+    last_saved = manager.save(checkpoint_number=current)
+
+  result = TrainResult(checkpoint_dir=checkpoint_dir, start_step=start_step, final_step=current,
+                       last_checkpoint=last_saved, last_terms=last_terms,
+                       steps_per_second=rate if math.isfinite(rate) else 0.0)
+  if t.recalibrate_bn_steps > 0 and current >= goal:
+    probe = next(batches)['image_stack'][..., 3:6]
+    result.batch_norm_gap_before = model_lib.train_inference_gap(model, probe)
+    used = model_lib.recalibrate_batch_norm(model, batches, t.recalibrate_bn_steps, log)
+    result.batch_norm_gap_after = model_lib.train_inference_gap(model, probe)
+    log(f'batch-norm recalibrated over {used} batches: train-mode vs inference-mode disparity '
+        f'differs by {100 * result.batch_norm_gap_before:.1f}% before, '
+        f'{100 * result.batch_norm_gap_after:.1f}% after')
+    result.last_checkpoint = manager.save(checkpoint_number=current)
+  log(f'done at step {current}; checkpoint {result.last_checkpoint}')
+  return result
+
+
+def load_trained_model(checkpoint_dir: str,
+                       checkpoint_path: Optional[str] = None
+                       ) -> tuple[model_lib.Vid2DepthModel, config_lib.ExperimentConfig, str]:
+  """Rebuilds the model of a checkpoint directory from its config.json and restores it.
+
+  Returns:
+    (model, experiment config, checkpoint path restored).
+
+  Raises:
+    TrainingError: no config or no checkpoint there.
+  """
+  try:
+    experiment = config_lib.load_config(checkpoint_dir)
+  except config_lib.ConfigError as e:
+    raise TrainingError(str(e)) from e
+  path = checkpoint_path or tf.train.latest_checkpoint(checkpoint_dir)
+  if path is None:
+    raise TrainingError(f'{checkpoint_dir}: no checkpoint here (train.py writes model-<step>)')
+  model = build_model(experiment)
+  status = tf.train.Checkpoint(model=model).restore(path)
+  status.expect_partial()
+  status.assert_existing_objects_matched()
+  return model, experiment, path
