@@ -178,6 +178,23 @@ def make_checkpoint(model: model_lib.Vid2DepthModel, optimizer, step: tf.Variabl
   return tf.train.Checkpoint(model=model, optimizer=optimizer, step=step)
 
 
+def restore_for_resume(checkpoint: tf.train.Checkpoint, model: model_lib.Vid2DepthModel,
+                       path: str, log: LogFn) -> None:
+  """Restores model, optimizer and step; a checkpoint without optimizer state (e.g. written by
+  import_vid2depth.py from an original checkpoint, which saved none) restores the model and
+  step and says that Adam's moments start at zero."""
+  status = checkpoint.restore(path)
+  try:
+    status.assert_existing_objects_matched()
+  except AssertionError:
+    reader = tf.train.load_checkpoint(path)
+    if any(k.startswith('optimizer/') for k in reader.get_variable_to_shape_map()):
+      raise TrainingError(f'{path} does not match this model (was it written by another '
+                          'version or with other network settings?)') from None
+    tf.train.Checkpoint(model=model).restore(path).assert_existing_objects_matched()
+    log(f'note: {path} holds no optimizer state; Adam\'s moments start at zero')
+
+
 def restore_pretrained(model: model_lib.Vid2DepthModel, path: str, log: LogFn) -> None:
   """Starts from the variables of `path`: one of our checkpoints (or its directory)."""
   if os.path.isdir(path):
@@ -192,7 +209,10 @@ def restore_pretrained(model: model_lib.Vid2DepthModel, path: str, log: LogFn) -
   keys = reader.get_variable_to_shape_map()
   if any(k.startswith('depth_prediction/') or k.startswith('pose_exp_net/') for k in keys):
     from vid2depth_indoor import checkpoint_import  # pylint: disable=import-outside-toplevel
-    checkpoint_import.load_into_networks(path, model.depth_net, model.egomotion_net, log=log)
+    try:
+      checkpoint_import.load_into_networks(path, model.depth_net, model.egomotion_net, log=log)
+    except checkpoint_import.CheckpointImportError as e:
+      raise TrainingError(f'--pretrained_ckpt={path}: {e}') from e
     return
   status = tf.train.Checkpoint(model=model).restore(path)
   status.expect_partial()
@@ -245,7 +265,7 @@ def train(experiment: config_lib.ExperimentConfig, log: LogFn = print,
   manager = tf.train.CheckpointManager(checkpoint, checkpoint_dir, max_to_keep=t.keep_checkpoints,
                                        checkpoint_name='model')
   if manager.latest_checkpoint:
-    checkpoint.restore(manager.latest_checkpoint).assert_existing_objects_matched()
+    restore_for_resume(checkpoint, model, manager.latest_checkpoint, log)
     log(f'resuming from {manager.latest_checkpoint} at step {int(step.numpy())}')
   elif t.pretrained_ckpt:
     restore_pretrained(model, t.pretrained_ckpt, log)
