@@ -1,0 +1,201 @@
+"""Evaluates predicted depth (and ego-motion) against RGB-D ground truth; prints the tables.
+
+  python vid2depth_indoor/evaluate.py --test_list=<data_dir>/test.txt
+      --predictions=ours=<dir>,vid2depth=<dir> [--dataset=tum|xtion|7scenes|synthetic]
+      [--scaling=median|gt_mean|none] [--output_csv=frames.csv] [--markdown=table.md]
+
+Frames: --test_list (gen_data's test.txt), or --associations (TUM associate.py output) with
+--dataset_dir, or, with --dataset_dir alone, every frame of its depth.txt (useful for the
+prediction-free baseline). A prediction set is a folder of `<rgb timestamp>.npy` float32 depth at
+model resolution (INTERFACES.md). The protocol (vid2depth_indoor/evaluation/metrics.py): resize
+to the ground truth's size, mask the ground truth to the depth range (--dataset's preset, or
+--min_depth/--max_depth), scale (per-image median by default), clamp, per image, mean over
+images. The table always carries the constant-depth median-scaled baseline row. Frames that
+cannot be evaluated (missing prediction, wrong size, non-finite values, no valid ground truth)
+are listed per frame in the CSV and counted in the table, never averaged in.
+
+Ego-motion (optional): --egomotion_predictions=name=dir, folders of
+`<first frame's rgb timestamp>.npy` float32 [S-1, 6] for the snippet of S consecutive frames of
+the frame list starting there (vid2depth's vectors: egomotion[k] maps camera k+1 into camera k);
+names listed in --flipped_egomotion were trained on flipped frames and are mirrored back.
+Defaults come from vid2depth_indoor/config.py (EvalConfig).
+"""
+
+import os
+import sys
+
+if __package__ in (None, ''):
+  # `python vid2depth_indoor/evaluate.py`: make the repository root importable.
+  sys.path[0] = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+from typing import Dict, List, Tuple
+
+from absl import app
+from absl import flags
+import numpy as np
+
+from vid2depth_indoor import app_flags
+from vid2depth_indoor import config as config_lib
+from vid2depth_indoor.evaluation import depth as depth_eval
+from vid2depth_indoor.evaluation import egomotion as ego_eval
+from vid2depth_indoor.evaluation import rgbd
+from vid2depth_indoor.evaluation import tables
+
+FLAGS = flags.FLAGS
+
+flags.DEFINE_string('test_list', '', 'gen_data test list (<data_dir>/test.txt or its folder).')
+flags.DEFINE_string('associations', '', 'instead of --test_list: a TUM association file '
+                    '(rgb_ts rgb_path depth_ts depth_path), paths relative to --dataset_dir.')
+flags.DEFINE_string('dataset_dir', '', 'the sequence folder: overrides test.txt\'s header; the '
+                    'root of --associations; alone, every frame of its depth.txt is evaluated.')
+flags.DEFINE_list('predictions', [], 'prediction sets, name=dir[,name=dir...] (a bare dir is '
+                  'named after its folder); each dir holds <rgb timestamp>.npy depth maps.')
+flags.DEFINE_enum('dataset', config_lib.EvalConfig.dataset, tuple(config_lib.DEPTH_RANGES),
+                  'depth-range preset (config.DEPTH_RANGES); --min_depth/--max_depth override it.')
+app_flags.define_flags(config_lib.EvalConfig, ('min_depth', 'max_depth', 'scaling',
+                                               'depth_scale', 'img_height', 'img_width'))
+flags.DEFINE_string('output_csv', '', 'per-frame results (one row per method and frame).')
+flags.DEFINE_string('markdown', '', 'also write the tables as Markdown to this file.')
+flags.DEFINE_list('egomotion_predictions', [], 'ego-motion prediction sets, name=dir[,...]: '
+                  '<first frame timestamp>.npy float32 [S-1, 6] per snippet.')
+flags.DEFINE_list('flipped_egomotion', [], 'names of --egomotion_predictions trained on flipped '
+                  'frames (their motions are mirrored back before evaluation).')
+
+
+def config_from_flags() -> config_lib.EvalConfig:
+  """The one place where this program's flags become an EvalConfig."""
+  overrides = {name: FLAGS[name].value for name in ('scaling', 'depth_scale', 'img_height',
+                                                     'img_width')}
+  # The dataset's range unless a bound is given explicitly.
+  for name in ('min_depth', 'max_depth'):
+    if FLAGS[name].present:
+      overrides[name] = FLAGS[name].value
+  return config_lib.EvalConfig.for_dataset(FLAGS.dataset, **overrides)
+
+
+def parse_named_dirs(entries: List[str], flag: str) -> Dict[str, str]:
+  """'name=dir' entries (or bare dirs, named after their folder) -> {name: dir}."""
+  out = {}
+  for entry in entries:
+    name, sep, path = entry.partition('=')
+    if not sep:
+      path = entry
+      name = os.path.basename(os.path.normpath(entry))
+    if not name or not path:
+      app_flags.fail(f'--{flag}: {entry!r} is not name=dir')
+    if name in out:
+      app_flags.fail(f'--{flag}: the name {name!r} is used twice')
+    out[name] = path
+  return out
+
+
+def load_frames() -> Tuple[str, List[rgbd.EvalFrame]]:
+  """(description, frames) from --test_list, --associations or --dataset_dir."""
+  if FLAGS.test_list and FLAGS.associations:
+    app_flags.fail('give --test_list or --associations, not both')
+  if FLAGS.test_list:
+    root, frames = rgbd.load_test_frames(FLAGS.test_list, FLAGS.dataset_dir or None)
+    return f'{FLAGS.test_list} ({root})', frames
+  if FLAGS.associations:
+    return FLAGS.associations, rgbd.frames_from_associations(FLAGS.associations,
+                                                            FLAGS.dataset_dir or None)
+  if FLAGS.dataset_dir:
+    return (f'{FLAGS.dataset_dir}/depth.txt (every depth frame)',
+            rgbd.frames_from_depth_list(FLAGS.dataset_dir))
+  app_flags.fail('no frames: give --test_list=<data_dir>/test.txt, --associations=<file> or '
+                 '--dataset_dir=<TUM sequence>')
+  return '', []
+
+
+def egomotion_snippets(frames: List[rgbd.EvalFrame], directory: str):
+  """(gt poses per snippet, predictions per snippet, unknown count) for one prediction folder."""
+  index = {frame.timestamp: i for i, frame in enumerate(frames)}
+  gt, pred, unknown = [], [], 0
+  if not os.path.isdir(directory):
+    app_flags.fail(f'--egomotion_predictions: {directory} is not a folder')
+  for name in sorted(os.listdir(directory)):
+    if not name.endswith('.npy'):
+      continue
+    timestamp = name[:-len('.npy')]
+    if timestamp not in index:
+      unknown += 1
+      continue
+    try:
+      motion = np.load(os.path.join(directory, name), allow_pickle=False)
+    except (OSError, ValueError) as e:
+      app_flags.fail(f'{os.path.join(directory, name)}: not a readable .npy ({e})')
+    motion = np.asarray(motion).reshape(-1, 6) if np.size(motion) % 6 == 0 else motion
+    first = index[timestamp]
+    snippet = frames[first:first + len(motion) + 1]
+    poses = [f.pose for f in snippet]
+    if len(snippet) != len(motion) + 1 or any(p is None for p in poses):
+      gt.append(None)
+    else:
+      gt.append(np.array(poses))
+    pred.append(motion)
+  return gt, pred, unknown
+
+
+def main(argv):
+  if len(argv) > 1:
+    app_flags.fail(f'unexpected arguments {argv[1:]}; flags look like --name=value')
+  try:
+    config = config_from_flags()
+  except config_lib.ConfigError as e:
+    app_flags.fail(str(e))
+  sources = parse_named_dirs(FLAGS.predictions, 'predictions')
+  ego_sources = parse_named_dirs(FLAGS.egomotion_predictions, 'egomotion_predictions')
+  unknown_flipped = set(FLAGS.flipped_egomotion) - set(ego_sources)
+  if unknown_flipped:
+    app_flags.fail(f'--flipped_egomotion names {sorted(unknown_flipped)} that are not in '
+                   '--egomotion_predictions')
+  try:
+    description, frames = load_frames()
+    for name, path in sources.items():
+      if not os.path.isdir(path):
+        app_flags.fail(f'--predictions: {name}={path}: not a folder (expected one '
+                       '<rgb timestamp>.npy per test frame)')
+    summaries, rows = depth_eval.evaluate_methods(frames, sources, config)
+  except rgbd.FormatError as e:
+    app_flags.fail(str(e))
+
+  title = (f'Depth: {len(frames)} frames of {description}; depth range ({config.min_depth}, '
+           f'{config.max_depth}) m; scaling {config.scaling}')
+  text = [tables.depth_table(summaries, title=title)]
+  markdown = [tables.depth_table(summaries, markdown=True, title=title)]
+  note = tables.skipped_note(summaries)
+  if note:
+    text.append(note)
+    markdown.append(note.replace('\n', '  \n'))
+
+  ego_summaries = []
+  for name, path in ego_sources.items():
+    gt, pred, unknown = egomotion_snippets(frames, path)
+    summary, _ = ego_eval.evaluate_snippets(gt, pred, name, flipped=name in FLAGS.flipped_egomotion)
+    if unknown:
+      summary.skipped['not_in_frame_list'] = unknown
+      summary.snippets_skipped += unknown
+    ego_summaries.append(summary)
+  if ego_summaries:
+    title = 'Ego-motion (snippets; ATE (SfMLearner) = sqrt(sum |e|^2) / N, mean +- std)'
+    text.append(tables.egomotion_table(ego_summaries, title=title))
+    markdown.append(tables.egomotion_table(ego_summaries, markdown=True, title=title))
+
+  print('\n\n'.join(text))
+  if FLAGS.output_csv:
+    depth_eval.write_frame_csv(FLAGS.output_csv, rows)
+    print(f'\nper-frame results: {FLAGS.output_csv}')
+  if FLAGS.markdown:
+    directory = os.path.dirname(os.path.abspath(FLAGS.markdown))
+    os.makedirs(directory, exist_ok=True)
+    with open(FLAGS.markdown, 'w') as f:
+      f.write('\n\n'.join(markdown) + '\n')
+    print(f'tables (Markdown): {FLAGS.markdown}')
+
+
+def run():
+  app.run(main)
+
+
+if __name__ == '__main__':
+  run()

@@ -1,0 +1,178 @@
+"""Exact median and max filters of disparity/depth maps (the paper's "Filtering" section).
+
+Both equal scipy.ndimage's filters per channel with `mode='reflect'`, i.e. the boundary
+`d c b a | a b c d | d c b a` (TensorFlow's SYMMETRIC padding, not its REFLECT), repeated with
+period 2n when the window is larger than the image, and scipy's window placement: output pixel
+i covers input offsets -(size // 2) .. size - 1 - size // 2 (so an even window reaches one pixel
+further up/left than down/right). Both are graph ops that work in tf.function and SavedModels.
+
+- `max_filter` is built from stock TensorFlow ops only (a reflect gather and log2(size)
+  elementwise maxima per axis), so a SavedModel that only max-filters needs nothing of this
+  project to load.
+- `median_filter` is the native op `MedianFilter2D` of the `filters` library
+  (`vid2depth_indoor/ops/_filters_ops.so`, built by setup.py; see filters_median_op.cc): exact,
+  the window's element of rank size*size // 2 (scipy's choice, the upper middle for an even
+  count). A SavedModel containing it loads only after the library is loaded in that process:
+
+      from vid2depth_indoor.ops import filters
+      filters.load_filters_library()      # registers MedianFilter2D with TensorFlow
+      model = tf.saved_model.load(export_dir)
+
+  Stock TensorFlow Serving cannot load such a SavedModel (it lacks the op).
+
+NaN: the median orders NaN above +inf (numpy.sort's order): an output is NaN iff at least
+size*size - size*size // 2 elements of its window are NaN. The max filter gives NaN for any
+window holding a NaN on CPU (tf.maximum propagates NaN there; other devices may differ).
+The median registers no gradient (it is for inference); the max filter's is TensorFlow's.
+"""
+
+from __future__ import annotations
+
+import operator
+import threading
+from typing import Optional
+
+import tensorflow as tf
+
+from vid2depth_indoor.ops._loader import OpLibraryError, load_op_library
+
+__all__ = ['OpLibraryError', 'load_filters_library', 'median_filter', 'max_filter',
+           'reflect_indices']
+
+MEDIAN_OP_NAME = 'MedianFilter2D'
+tf.no_gradient(MEDIAN_OP_NAME)
+
+_LIBRARY = None
+_LIBRARY_LOCK = threading.Lock()
+
+
+@tf.autograph.experimental.do_not_convert
+def load_filters_library():
+  """Loads the `filters` op library once (registering MedianFilter2D) and returns it.
+
+  Call it before tf.saved_model.load of a SavedModel that contains a median filter.
+
+  Raises:
+    OpLibraryError: the library is missing, was built for another TensorFlow or fails to load
+      (the message says how to rebuild it). There is no fallback.
+  """
+  global _LIBRARY
+  with _LIBRARY_LOCK:
+    if _LIBRARY is None:
+      _LIBRARY = load_op_library('filters')
+    return _LIBRARY
+
+
+def _check_size(size: int, name: str) -> int:
+  if isinstance(size, bool):
+    raise TypeError(f'{name}: size must be an int, got {size!r}')
+  try:
+    size = operator.index(size)  # ints and numpy integers; floats are refused, not truncated
+  except TypeError:
+    raise TypeError(f'{name}: size must be an int, got {size!r}') from None
+  if size < 1:
+    raise ValueError(f'{name}: size={size} must be >= 1')
+  return size
+
+
+def _check_input(x, name: str) -> tf.Tensor:
+  x = tf.convert_to_tensor(x)
+  if x.dtype != tf.float32:
+    raise TypeError(f'{name}: x must be float32 [B, H, W, C], got {x.dtype.name}')
+  if x.shape.rank is not None and x.shape.rank != 4:
+    raise ValueError(f'{name}: x must be float32 [B, H, W, C], got shape {x.shape}')
+  return x
+
+
+def reflect_indices(n, before: int, after: int) -> tf.Tensor:
+  """Source indices of scipy's 'reflect' extension of an axis of length n (period 2n).
+
+  Args:
+    n: int32 scalar (Python int or tensor), the axis length, >= 1.
+    before: elements added before index 0.
+    after: elements added after index n - 1.
+
+  Returns:
+    int32 [before + n + after]: index i of the padded axis reads element result[i].
+  """
+  n = tf.cast(n, tf.int32)
+  offsets = tf.range(-before, n + after, dtype=tf.int32)
+  period = 2 * n
+  m = tf.math.floormod(offsets, period)
+  return tf.where(m < n, m, period - 1 - m)
+
+
+def _window_max(x: tf.Tensor, size: int, axis: int) -> tf.Tensor:
+  """out[i] = max(x[i : i + size]) along axis 1 or 2 (length n - size + 1).
+
+  Doubling: after k steps out[i] covers [i, i + 2^k); a last step with an overlapping shift
+  completes [i, i + size). log2(size) elementwise maxima: on CPU 2-4x faster than MaxPool,
+  whose cost grows with the window.
+  """
+  def head(t, drop):  # all but the last `drop` elements
+    return t[:, :-drop] if axis == 1 else t[:, :, :-drop]
+
+  def tail(t, drop):  # all but the first `drop` elements
+    return t[:, drop:] if axis == 1 else t[:, :, drop:]
+
+  span = 1
+  while 2 * span <= size:
+    x = tf.maximum(head(x, span), tail(x, span))
+    span *= 2
+  if span < size:
+    x = tf.maximum(head(x, size - span), tail(x, size - span))
+  return x
+
+
+def max_filter(x, size: int, name: Optional[str] = None) -> tf.Tensor:
+  """scipy.ndimage.maximum_filter(mode='reflect') of each channel, with stock TF ops.
+
+  Args:
+    x: float32 [B, H, W, C].
+    size: window side (>= 1); even sizes are placed as scipy places them.
+    name: optional name scope.
+
+  Returns:
+    float32 [B, H, W, C].
+  """
+  size = _check_size(size, 'max_filter')
+  with tf.name_scope(name or 'max_filter'):
+    x = _check_input(x, 'max_filter')
+    if size == 1:
+      return tf.identity(x)
+    before, after = size // 2, size - 1 - size // 2
+    shape = tf.shape(x)
+    # A gather rather than tf.pad(SYMMETRIC): SYMMETRIC refuses pads larger than the axis,
+    # while scipy keeps reflecting. The max is separable: columns, then rows.
+    padded = tf.gather(x, reflect_indices(shape[2], before, after), axis=2)
+    x = _window_max(padded, size, axis=2)
+    padded = tf.gather(x, reflect_indices(shape[1], before, after), axis=1)
+    return _window_max(padded, size, axis=1)
+
+
+def median_filter(x, size: int, name: Optional[str] = None) -> tf.Tensor:
+  """scipy.ndimage.median_filter(mode='reflect') of each channel: the native MedianFilter2D.
+
+  Exact (the output is the window's element of rank size*size // 2, equal to scipy's) and
+  fast: per tile of the output, a radix-sort rank transform of the padded region, then a
+  presence map over ranks slid with O(size) updates per pixel; tiles, images and channels run
+  in parallel on TensorFlow's CPU thread pool. At 192x320, size 35, it is over 100x faster than
+  scipy.ndimage.median_filter (scripts/bench_filters.py prints both). NaN sorts above +inf. No
+  gradient. On a GPU machine the op runs on the CPU (it has no GPU kernel).
+
+  Args:
+    x: float32 [B, H, W, C].
+    size: window side (>= 1); even sizes are placed as scipy places them.
+    name: optional name scope.
+
+  Returns:
+    float32 [B, H, W, C].
+
+  Raises:
+    OpLibraryError: the filters library is not built or is stale (see load_filters_library).
+  """
+  size = _check_size(size, 'median_filter')
+  library = load_filters_library()
+  with tf.name_scope(name or 'median_filter'):
+    x = _check_input(x, 'median_filter')
+    return library.median_filter2d(x, size=size)
