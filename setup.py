@@ -27,8 +27,11 @@ def _op_extensions():
   for family in OP_FAMILIES:
     sources = sorted(glob.glob(os.path.join(OPS_DIR, f'{family}_*.cc')))
     if sources:
+      # Headers as dependencies, so that editing one rebuilds the library.
+      headers = sorted(glob.glob(os.path.join(OPS_DIR, f'{family}_*.h')) +
+                       [os.path.join(OPS_DIR, 'version_stamp.h')])
       extensions.append(setuptools.Extension(f'vid2depth_indoor.ops._{family}_ops', sources,
-                                             language='c++'))
+                                             depends=headers, language='c++'))
   return extensions
 
 
@@ -61,7 +64,7 @@ class BuildTensorFlowOps(build_ext):
     march = os.environ.get('VID2DEPTH_OPS_MARCH', 'native')
     ext.extra_compile_args = (list(tf.sysconfig.get_compile_flags()) +
                               [f'-DVID2DEPTH_TF_VERSION={tf.__version__}', '-O3', '-fPIC', '-fvisibility=hidden', '-Wno-sign-compare',
-                               '-Wno-unused-function', '-Wno-deprecated-declarations'] +
+                               '-Wno-unused-function', '-Wno-deprecated-declarations', '-g0'] +
                               ([f'-march={march}'] if march else []) +
                               shlex.split(os.environ.get('VID2DEPTH_OPS_CXXFLAGS', '')))
     ext.extra_link_args = list(tf.sysconfig.get_link_flags()) + ['-pthread']

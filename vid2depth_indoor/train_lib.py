@@ -89,7 +89,7 @@ def check_icp_available(experiment: config_lib.ExperimentConfig) -> None:
     return
   try:
     from vid2depth_indoor.ops import icp  # pylint: disable=import-outside-toplevel
-    icp.load_library()
+    icp.icp_library()
   except ImportError as e:
     raise TrainingError(f'--icp_weight={experiment.loss.icp_weight} needs the ICP op: {e} '
                         '(or train with --icp_weight=0)') from e
