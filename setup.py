@@ -159,6 +159,9 @@ setuptools.setup(
         'absl-py>=1.4',
         'pillow>=10.0',
         'pytest>=7.4',
+        # tf.summary's writers live in the tensorboard package, which TensorFlow >= 2.20 no longer
+        # pulls in; training writes TensorBoard scalars, images and histograms.
+        'tensorboard>=2.16',
     ],
     extras_require={
         # TensorFlow comes as tensorflow-cpu by default; `.[gpu]` on a machine whose TensorFlow is
