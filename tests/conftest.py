@@ -58,3 +58,52 @@ def require_op_library(family: str):
     return load_op_library(family)
   except OpLibraryError as e:
     missing_resource(str(e))
+
+
+# ----------------------------------------------------------------------------------------------
+# Synthetic data (gen_data/synthetic.py + gen_data), rendered once per test session.
+
+SYNTHETIC_FIXTURE_SEED = 1  # any seed but vid2depth_indoor.config.SYNTHETIC_HELD_OUT_SEED
+SYNTHETIC_FIXTURE_FRAMES = 30
+SYNTHETIC_DATA_SIZE = (64, 32)  # (img_width, img_height) of synthetic_data_dir
+SYNTHETIC_DATA_SAMPLE_EVERY = 2  # 30 frames -> 15 training frames -> 13 snippets
+
+
+def _workers() -> int:
+  # Forking is cheap but unsafe once TensorFlow runs in this process, and spawning costs
+  # seconds; render in-process then.
+  import sys  # pylint: disable=import-outside-toplevel
+  return 1 if 'tensorflow' in sys.modules else 0
+
+
+@pytest.fixture(scope='session')
+def synthetic_sequence(tmp_path_factory) -> pathlib.Path:
+  """A 30-frame synthetic sequence in the TUM RGB-D layout, 640x480, seed 1 (read-only).
+
+  rgb/, depth/ (uint16, metres x 5000), rgb.txt, depth.txt, groundtruth.txt (100 Hz, camera to
+  world), freiburg3 intrinsics; see gen_data/synthetic.py.
+  """
+  from gen_data import synthetic  # pylint: disable=import-outside-toplevel
+  out = tmp_path_factory.mktemp('synthetic') / f'synthetic_seed{SYNTHETIC_FIXTURE_SEED}'
+  synthetic.generate_sequence(str(out), num_frames=SYNTHETIC_FIXTURE_FRAMES,
+                              seed=SYNTHETIC_FIXTURE_SEED, num_workers=_workers(), log=None)
+  return out
+
+
+@pytest.fixture(scope='session')
+def synthetic_data_dir(synthetic_sequence, tmp_path_factory) -> pathlib.Path:
+  """gen_data output of synthetic_sequence at 64x32, seq_length 3, sample_every 2 (read-only).
+
+  13 snippets in train.txt (targets = frames 2, 4, ..., 26), 15 test frames in test.txt (the
+  odd frames, with depth and pose); DataConfig(data_dir=..., img_width=64, img_height=32).
+  """
+  from gen_data import pipeline  # pylint: disable=import-outside-toplevel
+  from gen_data.common import Reporter  # pylint: disable=import-outside-toplevel
+  from vid2depth_indoor.config import GenDataConfig  # pylint: disable=import-outside-toplevel
+  out = tmp_path_factory.mktemp('synthetic_data')
+  width, height = SYNTHETIC_DATA_SIZE
+  pipeline.generate(GenDataConfig(dataset_dir=str(synthetic_sequence), data_dir=str(out),
+                                  img_width=width, img_height=height, seq_length=3,
+                                  sample_every=SYNTHETIC_DATA_SAMPLE_EVERY, num_threads=1),
+                    Reporter(quiet=True))
+  return out

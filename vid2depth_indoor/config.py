@@ -23,6 +23,7 @@ NUM_SCALES = 4
 LOSS_MODES = ('paper', 'vid2depth')
 PRECISIONS = ('float32', 'mixed_bfloat16')
 BATCH_NORM_MODES = ('inference', 'batch_stats')
+EXPORT_PRECISIONS = ('float32', 'bfloat16')
 
 
 class ConfigError(ValueError):
@@ -49,6 +50,14 @@ def check_image_size(img_height: int, img_width: int, num_scales: int = NUM_SCAL
   _check(img_height % step == 0 and img_width % step == 0,
          f'image size {img_width}x{img_height} (WxH) is not supported: the depth network needs '
          f'width and height divisible by {step} (e.g. 320x192, 416x128, 160x96)')
+
+
+def middle_frame_index(seq_length: int) -> int:
+  """Index of a snippet's target frame: S-1-floor((S-1)/2) (vid2depth's util.get_seq_middle).
+
+  S=2 -> 1, S=3 -> 1, S=5 -> 2. Shared by the ego-motion net's legacy ordering and the loss.
+  """
+  return seq_length - 1 - (seq_length - 1) // 2
 
 
 @dataclasses.dataclass(frozen=True)
@@ -84,6 +93,122 @@ class DataConfig:
     _check(self.batch_size >= 1, f'batch_size={self.batch_size} must be at least 1')
     _check(self.shuffle_buffer >= 1, f'shuffle_buffer={self.shuffle_buffer} must be at least 1')
     check_image_size(self.img_height, self.img_width)
+
+
+CAMERAS = ('freiburg1', 'freiburg2', 'freiburg3')
+TEST_SPLITS = ('interleaved', 'block')
+DATASET_NAMES = ('tum', 'video')
+
+SYNTHETIC_HELD_OUT_SEED = 90210
+"""The ONE synthetic scene seed kept out of development (gen_data/synthetic.py: HELD_OUT_SEED).
+
+Develop, tune and train on any other seed; render this one only to check that a trained model
+generalises to an unseen layout. Never tune anything on it.
+"""
+
+
+@dataclasses.dataclass(frozen=True)
+class GenDataConfig:
+  """gen_data: a TUM RGB-D sequence or a video into vid2depth snippets (INTERFACES.md).
+
+  Attributes:
+    dataset_name: 'tum' (a TUM RGB-D sequence folder, also what synthetic.py writes) or 'video'
+      (a video file or a folder of images).
+    dataset_dir: the source: a TUM sequence folder, a video file or an image folder.
+    data_dir: output folder (snippet strips, train.txt, test.txt).
+    seq_length: frames per snippet S (target in the middle).
+    img_height: output frame height.
+    img_width: output frame width (a strip is seq_length * img_width wide).
+    sample_every: training frames are those with index % sample_every == 0 (the paper: 5).
+    num_threads: worker processes; 0 means the CPU count.
+    test_split: 'interleaved' (every frame that is not a training frame; the paper's) or
+      'block' (the last test_fraction of the sequence; no training snippet uses a frame there).
+    test_fraction: share of the sequence that --test_split=block holds out at its end.
+    max_difference: seconds; rgb/depth association and ground-truth pose look-up window (TUM).
+    val_fraction: share of snippets written to val.txt instead of train.txt (0: no val.txt).
+    val_seed: NumPy seed of the val draw (vid2depth's 8964), reproducible here.
+    camera: TUM camera preset of the 640x480 intrinsics (freiburg1, freiburg2, freiburg3).
+    intrinsics: 'fx,fy,cx,cy' at source resolution; overrides camera (required for video).
+    undistort: undistort freiburg1/2 frames with TUM's published coefficients before resizing
+      (off: frames are used as recorded, as vid2depth does; freiburg3 has no distortion).
+    depth_scale: depth PNG value per metre (TUM 5000; OpenNI millimetres 1000).
+    static_min_translation: metres; skip snippets whose ground-truth camera moves less than this
+      between their first and last frame (0: off, the default).
+    depth_dir: video only: folder of 16-bit depth PNGs matching the frames (makes the test set
+      evaluable).
+    video_fps: video only: frame rate for timestamps (0: the file's, else 30).
+  """
+  dataset_name: str = 'tum'
+  dataset_dir: str = ''
+  data_dir: str = ''
+  seq_length: int = DataConfig.seq_length
+  img_height: int = DataConfig.img_height
+  img_width: int = DataConfig.img_width
+  sample_every: int = 5
+  num_threads: int = 0
+  test_split: str = 'interleaved'
+  test_fraction: float = 0.2
+  max_difference: float = 0.02
+  val_fraction: float = 0.0
+  val_seed: int = 8964
+  camera: str = 'freiburg3'
+  intrinsics: str = ''
+  undistort: bool = False
+  depth_scale: float = 5000.0
+  static_min_translation: float = 0.0
+  depth_dir: str = ''
+  video_fps: float = 0.0
+
+  def __post_init__(self):
+    _check_choice('dataset_name', self.dataset_name, DATASET_NAMES)
+    _check_choice('test_split', self.test_split, TEST_SPLITS)
+    _check_choice('camera', self.camera, CAMERAS)
+    _check(self.seq_length >= 2, f'seq_length={self.seq_length} must be at least 2')
+    _check(self.sample_every >= 1, f'sample_every={self.sample_every} must be at least 1')
+    _check(self.num_threads >= 0, f'num_threads={self.num_threads} must be >= 0')
+    _check(self.img_height > 0 and self.img_width > 0,
+           f'image size {self.img_width}x{self.img_height} must be positive')
+    _check(0.0 < self.test_fraction < 1.0, f'test_fraction={self.test_fraction} must be in (0, 1)')
+    _check(self.max_difference > 0, f'max_difference={self.max_difference} must be > 0')
+    _check(0.0 <= self.val_fraction < 1.0, f'val_fraction={self.val_fraction} must be in [0, 1)')
+    _check(self.depth_scale > 0, f'depth_scale={self.depth_scale} must be > 0')
+    _check(self.static_min_translation >= 0,
+           f'static_min_translation={self.static_min_translation} must be >= 0')
+    _check(self.video_fps >= 0, f'video_fps={self.video_fps} must be >= 0')
+
+
+@dataclasses.dataclass(frozen=True)
+class SyntheticConfig:
+  """gen_data/synthetic.py: a rendered indoor RGB-D sequence in the TUM layout.
+
+  Attributes:
+    output_dir: the sequence folder to write (rgb/, depth/, rgb.txt, depth.txt, groundtruth.txt).
+    num_frames: colour (and depth) frames.
+    seed: scene layout, textures, trajectory and noise (SYNTHETIC_HELD_OUT_SEED is held out).
+    width: image width; the freiburg3 intrinsics are scaled from 640x480.
+    height: image height.
+    fps: camera frame rate (TUM: 30).
+    groundtruth_rate: ground-truth poses per second (TUM mocap: 100).
+    speed: mean camera speed in metres per second (a walking hand-held camera).
+    num_workers: render processes; 0 means the CPU count.
+  """
+  output_dir: str = ''
+  num_frames: int = 300
+  seed: int = 0
+  width: int = 640
+  height: int = 480
+  fps: float = 30.0
+  groundtruth_rate: float = 100.0
+  speed: float = 0.4
+  num_workers: int = 0
+
+  def __post_init__(self):
+    _check(self.num_frames >= 1, f'num_frames={self.num_frames} must be at least 1')
+    _check(self.width >= 16 and self.height >= 16,
+           f'image size {self.width}x{self.height} must be at least 16x16')
+    _check(self.fps > 0 and self.groundtruth_rate > 0, 'fps and groundtruth_rate must be > 0')
+    _check(self.speed > 0, f'speed={self.speed} must be > 0')
+    _check(self.num_workers >= 0, f'num_workers={self.num_workers} must be >= 0')
 
 
 @dataclasses.dataclass(frozen=True)
@@ -212,11 +337,62 @@ class ExportConfig:
   Attributes:
     batch_norm: 'inference' (moving statistics; the default) or 'batch_stats' (statistics of the
       current batch, as the original vid2depth inference always ran).
+    precision: 'float32', or 'bfloat16' for the convolutions of the exported networks (weights
+      stored in bfloat16, AMX on recent Intel CPUs; outputs stay float32).
+    fold_batch_norm: in inference mode, fold each batch norm into its conv's weights and a bias
+      (exact up to float rounding; removes the normalisation ops from the serving graph).
+    jit_compile: compile the exported signatures with XLA (tf.function(jit_compile=True)).
   """
   batch_norm: str = 'inference'
+  precision: str = 'float32'
+  fold_batch_norm: bool = True
+  jit_compile: bool = False
 
   def __post_init__(self):
     _check_choice('batch_norm', self.batch_norm, BATCH_NORM_MODES)
+    _check_choice('precision', self.precision, EXPORT_PRECISIONS)
+
+
+IMPORT_NETWORKS = ('both', 'depth', 'egomotion')
+
+
+@dataclasses.dataclass(frozen=True)
+class ImportConfig:
+  """Import of an original vid2depth TF1 checkpoint (checkpoint_import.py, import_vid2depth.py).
+
+  Not part of ExperimentConfig: the import writes an ordinary ExperimentConfig (config.json)
+  beside the converted checkpoint.
+
+  Attributes:
+    checkpoint: the TF1 checkpoint prefix (e.g. .../model-199160) or a folder holding one.
+    output_dir: where our checkpoint, config.json and the optional SavedModel go (must not
+      hold a checkpoint yet).
+    img_height: network input height H of the imported model (vid2depth's KITTI size 128; the
+      weights do not depend on it: any multiple of 16).
+    img_width: network input width W (vid2depth's KITTI size 416; any multiple of 16).
+    seq_length: frames per snippet S; 0 infers it from the checkpoint's ego-motion head.
+    networks: 'both', 'depth' or 'egomotion': the networks to import (a network not imported
+      keeps its random initialisation, and the import says so).
+    batch_norm: batch-norm mode stored in the imported config and used by its SavedModel:
+      'batch_stats' (the default for imports: original checkpoints were only ever run with
+      the statistics of the current batch) or 'inference' (their moving averages).
+    savedmodel: also export a SavedModel into <output_dir>/savedmodel.
+  """
+  checkpoint: str = ''
+  output_dir: str = ''
+  img_height: int = 128
+  img_width: int = 416
+  seq_length: int = 0
+  networks: str = 'both'
+  batch_norm: str = 'batch_stats'
+  savedmodel: bool = False
+
+  def __post_init__(self):
+    _check_choice('networks', self.networks, IMPORT_NETWORKS)
+    _check_choice('batch_norm', self.batch_norm, BATCH_NORM_MODES)
+    _check(self.seq_length == 0 or self.seq_length >= 2,
+           f'seq_length={self.seq_length} must be 0 (infer) or at least 2')
+    check_image_size(self.img_height, self.img_width)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -232,12 +408,29 @@ class EnsembleConfig:
       with its flipped input).
     filter: 'median', 'max' or 'none', applied to the averaged disparity at model resolution.
     filter_size: filter window (35: the paper's best median).
+    batch_size: frames per inference batch (elwf_inference.py, stream.py); the last batch may be
+      smaller (never zero-padded, unlike vid2depth's inference).
+    depth_png: also write 16-bit depth PNGs (value = depth x depth_scale, clipped to uint16).
+    png_scaling: 'gt_median' (where a test list gives ground truth: scale each depth map by
+      median(ground truth) / median(prediction) first, monocular depth having no metric scale)
+      or 'fixed' (depth x depth_scale only).
+    preview: write colour-mapped disparity previews (PNG).
+    preview_percentile: previews divide disparity by this percentile (vid2depth: 95).
+    colormap: matplotlib colormap of the previews and of the stream's depth panel.
+    queue_size: frames the stream's reader thread may read ahead of the computation.
   """
   flip_mode: str = 'mirror'
   member_normalization: str = 'none'
   combine: str = 'mean'
   filter: str = 'median'
   filter_size: int = 35
+  batch_size: int = 4
+  depth_png: bool = False
+  png_scaling: str = 'gt_median'
+  preview: bool = True
+  preview_percentile: float = 95.0
+  colormap: str = 'plasma'
+  queue_size: int = 32
 
   def __post_init__(self):
     _check_choice('flip_mode', self.flip_mode, ('mirror', 'direct'))
@@ -245,6 +438,11 @@ class EnsembleConfig:
     _check_choice('combine', self.combine, ('mean', 'pp'))
     _check_choice('filter', self.filter, ('median', 'max', 'none'))
     _check(self.filter_size >= 1, f'filter_size={self.filter_size} must be >= 1')
+    _check(self.batch_size >= 1, f'batch_size={self.batch_size} must be at least 1')
+    _check_choice('png_scaling', self.png_scaling, ('gt_median', 'fixed'))
+    _check(0 < self.preview_percentile <= 100,
+           f'preview_percentile={self.preview_percentile} must lie in (0, 100]')
+    _check(self.queue_size >= 1, f'queue_size={self.queue_size} must be at least 1')
 
 
 DEPTH_RANGES = {
@@ -267,23 +465,34 @@ class EvalConfig:
     scaling: 'median' (per-image median scaling), 'gt_mean' (one factor for the whole set, the
       ratio of the mean ground-truth and predicted medians) or 'none'.
     depth_scale: ground-truth PNG value per metre (5000 for TUM; 1000 for OpenNI millimetres).
+    img_height: the model resolution every prediction of a set must have (a frame of another
+      size is reported and skipped); 0 with img_width 0: the most common size in each set.
+    img_width: see img_height.
   """
   dataset: str = 'tum'
   min_depth: float = 0.1
   max_depth: float = 10.0
   scaling: str = 'median'
   depth_scale: float = 5000.0
+  img_height: int = 0
+  img_width: int = 0
 
   def __post_init__(self):
     _check_choice('scaling', self.scaling, ('median', 'gt_mean', 'none'))
     _check(0 < self.min_depth < self.max_depth, 'need 0 < min_depth < max_depth')
     _check(self.depth_scale > 0, f'depth_scale={self.depth_scale} must be > 0')
+    _check(self.img_height >= 0 and self.img_width >= 0 and
+           (self.img_height > 0) == (self.img_width > 0),
+           f'img_height={self.img_height}, img_width={self.img_width}: give both (> 0) or '
+           'neither (0: the most common prediction size of each set)')
 
   @classmethod
   def for_dataset(cls, dataset: str, **overrides: Any) -> 'EvalConfig':
+    """The dataset's depth range (DEPTH_RANGES); overrides (min_depth too) win."""
     _check_choice('dataset', dataset, tuple(DEPTH_RANGES))
     lo, hi = DEPTH_RANGES[dataset]
-    return cls(dataset=dataset, min_depth=lo, max_depth=hi, **overrides)
+    values = {'min_depth': lo, 'max_depth': hi, **overrides}
+    return cls(dataset=dataset, **values)
 
 
 @dataclasses.dataclass(frozen=True)

@@ -12,6 +12,7 @@ import dataclasses
 import os
 from typing import List, Optional, Sequence, Tuple
 
+import cv2
 import numpy as np
 from PIL import Image
 
@@ -87,6 +88,215 @@ def intrinsics_matrix(fx: float, fy: float, cx: float, cy: float) -> np.ndarray:
 
 
 # ----------------------------------------------------------------------------------------------
+# Reading source images.
+
+_PNG_MAGIC = b'\x89PNG\r\n\x1a\n'
+_JPEG_MAGIC = b'\xff\xd8'
+
+
+_PNG_TRAILER = b'\x00\x00\x00\x00IEND\xaeB`\x82'
+
+
+def check_image_file(path: str) -> Optional[str]:
+  """Cheap integrity check of a PNG or JPEG without decoding it; None if it looks intact.
+
+  Reads the signature and the last bytes only: a PNG must end with its IEND chunk, a JPEG
+  have an end-of-image marker near its end. That catches missing, empty, truncated and
+  non-image files in O(1); damage inside an otherwise complete file shows up when it is
+  decoded (gen_data then drops the frame's snippets).
+
+  Returns:
+    None, or a short reason ('missing', 'empty', 'truncated PNG (no IEND chunk)', ...).
+  """
+  try:
+    size = os.path.getsize(path)
+  except OSError:
+    return 'missing'
+  if size == 0:
+    return 'empty'
+  try:
+    with open(path, 'rb') as f:
+      head = f.read(8)
+      f.seek(max(0, size - 1024))
+      tail = f.read()
+  except OSError as e:
+    return f'unreadable ({e})'
+  if head.startswith(_PNG_MAGIC):
+    return None if tail.endswith(_PNG_TRAILER) else 'truncated PNG (no IEND chunk at the end)'
+  if head.startswith(_JPEG_MAGIC):
+    return None if b'\xff\xd9' in tail else 'truncated JPEG (no end-of-image marker)'
+  return 'not a PNG or JPEG file'
+
+
+def read_image(path: str) -> np.ndarray:
+  """Decodes a PNG or JPEG as uint8 RGB [H, W, 3] (alpha dropped, grey expanded).
+
+  OpenCV decodes faster than PIL and, for PNG (lossless) and the libjpeg build shipped with
+  opencv-python, gives identical pixels (tests/data/test_format.py checks this on real frames).
+
+  Raises:
+    FormatError: the file is missing or cannot be decoded.
+  """
+  try:
+    data = np.fromfile(path, dtype=np.uint8)
+  except OSError as e:
+    raise FormatError(f'{path}: cannot read image ({e})') from e
+  image = cv2.imdecode(data, cv2.IMREAD_COLOR) if data.size else None
+  if image is None:
+    raise FormatError(f'{path}: cannot decode image (truncated or not PNG/JPEG)')
+  # BGR -> RGB in numpy: cv2.cvtColor may start OpenCV's thread pool, which deadlocks any
+  # process later forked from this one (gen_data's workers).
+  return np.ascontiguousarray(image[..., ::-1])
+
+
+def image_size(path: str) -> Tuple[int, int]:
+  """(width, height) of an image file from its header only.
+
+  Raises:
+    FormatError: the file is missing or not an image.
+  """
+  try:
+    with Image.open(path) as im:
+      return im.size
+  except (OSError, ValueError) as e:
+    raise FormatError(f'{path}: cannot read image header ({e})') from e
+
+
+# ----------------------------------------------------------------------------------------------
+# The snippet format (spec section 1): `<data_dir>/<folder>/<frame_id>.jpg` is a horizontal
+# strip of seq_length frames in time order; `<frame_id>_cam.txt` holds the row-major K of one
+# frame at the strip's frame size; train.txt / val.txt list `<folder> <frame_id>`.
+
+TRAIN_LIST_NAME = 'train.txt'
+VAL_LIST_NAME = 'val.txt'
+STRIP_SUFFIX = '.jpg'
+CAM_SUFFIX = '_cam.txt'
+
+
+def make_strip(frames: Sequence[np.ndarray]) -> np.ndarray:
+  """Concatenates S equally sized frames horizontally, in time order.
+
+  Args:
+    frames: S arrays uint8 [H, W, 3].
+
+  Returns:
+    uint8 [H, S*W, 3]; frame i occupies columns i*W .. (i+1)*W - 1.
+  """
+  if not frames:
+    raise FormatError('make_strip needs at least one frame')
+  shape = frames[0].shape
+  for i, fr in enumerate(frames):
+    if fr.shape != shape or fr.ndim != 3:
+      raise FormatError(f'make_strip: frame {i} has shape {fr.shape}, frame 0 has {shape}')
+  return np.concatenate(list(frames), axis=1)
+
+
+def split_strip(strip: np.ndarray, seq_length: int) -> List[np.ndarray]:
+  """Inverse of make_strip: S frames [H, W, 3] from a strip [H, S*W, 3]."""
+  if strip.ndim != 3 or strip.shape[1] % seq_length:
+    raise FormatError(f'strip of shape {strip.shape} is not {seq_length} frames wide')
+  width = strip.shape[1] // seq_length
+  return [strip[:, i * width:(i + 1) * width] for i in range(seq_length)]
+
+
+def strip_to_stack(strip: np.ndarray, seq_length: int) -> np.ndarray:
+  """A strip [H, S*W, 3] as a channel stack [H, W, 3S] (frame i at channels 3i..3i+2).
+
+  The numpy twin of the reader's TensorFlow unpacking (spec section 2, step 4).
+  """
+  return np.concatenate(split_strip(strip, seq_length), axis=2)
+
+
+def format_cam_line(intrinsics: np.ndarray) -> str:
+  """vid2depth's camera line: `fx,0.,cx,0.,fy,cy,0.,0.,1.` with %f, no newline."""
+  k = np.asarray(intrinsics, dtype=np.float64)
+  return '%f,0.,%f,0.,%f,%f,0.,0.,1.' % (k[0, 0], k[0, 2], k[1, 1], k[1, 2])
+
+
+def parse_cam_line(text: str, path: str = '<cam>') -> np.ndarray:
+  """Parses nine comma-separated numbers into float64 [3, 3] (row-major).
+
+  Raises:
+    FormatError: not nine numbers (the message names `path`).
+  """
+  try:
+    values = [float(v) for v in text.strip().split(',')]
+  except ValueError:
+    values = []
+  if len(values) != 9:
+    raise FormatError(f'{path}: expected nine comma-separated numbers (row-major K), got '
+                      f'{text.strip()[:80]!r}; regenerate the data with gen_data')
+  return np.array(values, dtype=np.float64).reshape(3, 3)
+
+
+def read_cam_file(path: str) -> np.ndarray:
+  """Reads `<frame_id>_cam.txt` as float64 [3, 3]; FormatError naming the file if bad."""
+  try:
+    with open(path) as f:
+      text = f.read()
+  except OSError as e:
+    raise FormatError(f'{path}: cannot read camera file ({e}); regenerate with gen_data') from e
+  return parse_cam_line(text, path)
+
+
+def snippet_paths(data_dir: str, folder: str, frame_id: str) -> Tuple[str, str]:
+  """(strip .jpg path, _cam.txt path) of one snippet."""
+  base = os.path.join(data_dir, folder, frame_id)
+  return base + STRIP_SUFFIX, base + CAM_SUFFIX
+
+
+def write_snippet(data_dir: str, folder: str, frame_id: str, strip: np.ndarray,
+                  intrinsics: np.ndarray) -> Tuple[str, str]:
+  """Writes one snippet: the strip as JPEG (PIL defaults, as scipy.misc.imsave) and its K.
+
+  Args:
+    data_dir: output root.
+    folder: sub-folder (the sequence name).
+    frame_id: file name stem (the target frame's id).
+    strip: uint8 [H, S*W, 3].
+    intrinsics: [3, 3] at the frame size H x W.
+
+  Returns:
+    (jpg path, cam path).
+  """
+  jpg, cam = snippet_paths(data_dir, folder, frame_id)
+  os.makedirs(os.path.dirname(jpg), exist_ok=True)
+  Image.fromarray(strip).save(jpg, format='JPEG')
+  with open(cam, 'w') as f:
+    f.write(format_cam_line(intrinsics))
+  return jpg, cam
+
+
+def write_split_list(path: str, entries: Sequence[Tuple[str, str]]) -> None:
+  """Writes train.txt / val.txt atomically: one `<folder> <frame_id>` line per snippet."""
+  tmp = path + '.tmp'
+  with open(tmp, 'w') as f:
+    for folder, frame_id in entries:
+      f.write(f'{folder} {frame_id}\n')
+  os.replace(tmp, path)
+
+
+def read_split_list(path: str) -> List[Tuple[str, str]]:
+  """Reads train.txt / val.txt into [(folder, frame_id)].
+
+  Raises:
+    FormatError: missing file or a line that is not two space-separated fields.
+  """
+  if not os.path.exists(path):
+    raise FormatError(f'{path}: no such snippet list; run gen_data to create it')
+  entries = []
+  with open(path) as f:
+    for number, line in enumerate(f, start=1):
+      fields = line.split()
+      if not fields:
+        continue
+      if len(fields) != 2:
+        raise FormatError(f'{path}:{number}: expected "<folder> <frame_id>", got {line.strip()!r}')
+      entries.append((fields[0], fields[1]))
+  return entries
+
+
+# ----------------------------------------------------------------------------------------------
 # Depth PNGs.
 
 
@@ -106,6 +316,21 @@ def read_depth_png(path: str, depth_scale: float) -> np.ndarray:
     raise FormatError(f'{path}: depth PNG must be 16-bit (mode {mode}, dtype {data.dtype}); '
                       'export depth as uint16 PNG (metres x depth_scale)')
   return data.astype(np.float32) / np.float32(depth_scale)
+
+
+def check_depth_png(path: str) -> Optional[str]:
+  """Header-only check of a depth PNG; None if it is a readable 16-bit image, else the reason."""
+  try:
+    with Image.open(path) as im:
+      mode = im.mode
+      fmt = im.format
+  except FileNotFoundError:
+    return 'missing'
+  except (OSError, ValueError) as e:
+    return f'unreadable ({e})'
+  if fmt != 'PNG' or mode not in ('I;16', 'I;16B', 'I;16L', 'I'):
+    return f'not a 16-bit PNG (format {fmt}, mode {mode})'
+  return None
 
 
 # ----------------------------------------------------------------------------------------------
