@@ -58,14 +58,11 @@ def graph_flops(concrete_fn) -> float:
         kh, kw, cin, _ = shape(op.inputs[1])
         total += 2.0 * np.prod(shape(op.outputs[0])) * kh * kw * cin
       elif op.type in ('Conv2DBackpropInput', 'Conv2DBackpropFilter'):
-        filt = shape(op.inputs[1]) if op.type == 'Conv2DBackpropInput' else None
-        out_backprop = shape(op.inputs[2])
-        if filt is None:  # BackpropFilter: inputs are (input, filter_sizes, out_backprop).
-          filt_sizes = tf.get_static_value(op.inputs[1])
-          kh, kw, cin, _ = [int(v) for v in filt_sizes]
-        else:
-          kh, kw, cin, _ = filt
-        total += 2.0 * np.prod(out_backprop) * kh * kw * cin
+        # BackpropInput: (input_sizes, filter, out_backprop); BackpropFilter: (input,
+        # filter_sizes, out_backprop) and its output has the filter's shape.
+        filt = shape(op.inputs[1]) if op.type == 'Conv2DBackpropInput' else shape(op.outputs[0])
+        kh, kw, cin, _ = filt
+        total += 2.0 * np.prod(shape(op.inputs[2])) * kh * kw * cin
       elif op.type in ('MatMul', 'BatchMatMulV2', 'BatchMatMulV3'):
         a = shape(op.inputs[0])
         b = shape(op.inputs[1])
