@@ -29,7 +29,6 @@ app_flags.define_flags(config_lib.DataConfig, _DATA_FIELDS)
 app_flags.define_flags(config_lib.ModelConfig, ('legacy_mode', 'precision'))
 app_flags.define_flags(config_lib.LossConfig)
 app_flags.define_flags(config_lib.TrainConfig)
-flags.mark_flags_as_required(['data_dir', 'checkpoint_dir'])
 
 
 def experiment_from_flags() -> config_lib.ExperimentConfig:
@@ -44,6 +43,9 @@ def experiment_from_flags() -> config_lib.ExperimentConfig:
 def main(argv):
   if len(argv) > 1:
     app_flags.fail(f'unexpected arguments {argv[1:]}; flags look like --name=value')
+  for name in ('data_dir', 'checkpoint_dir'):
+    if not FLAGS[name].value:
+      app_flags.fail(f'--{name} is required')
   try:
     experiment = experiment_from_flags()
   except config_lib.ConfigError as e:
