@@ -341,7 +341,8 @@ class ExportConfig:
       stored in bfloat16, AMX on recent Intel CPUs; outputs stay float32).
     fold_batch_norm: in inference mode, fold each batch norm into its conv's weights and a bias
       (exact up to float rounding; removes the normalisation ops from the serving graph).
-    jit_compile: compile the exported signatures with XLA (tf.function(jit_compile=True)).
+    jit_compile: compile the exported networks with XLA (tf.function(jit_compile=True)). Off:
+      on CPU, XLA's convolutions do not use oneDNN/AMX and measured 3-5x slower at 320x192.
   """
   batch_norm: str = 'inference'
   precision: str = 'float32'
