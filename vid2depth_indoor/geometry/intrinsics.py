@@ -7,6 +7,7 @@ vid2depth_indoor/data/format.py, shared with gen_data, which imports no TensorFl
 import tensorflow as tf
 
 
+@tf.autograph.experimental.do_not_convert
 def invert_intrinsics(intrinsics: tf.Tensor) -> tf.Tensor:
   """Inverse of pinhole intrinsics in closed form.
 
@@ -29,6 +30,7 @@ def invert_intrinsics(intrinsics: tf.Tensor) -> tf.Tensor:
   return tf.stack(rows, axis=-2)
 
 
+@tf.autograph.experimental.do_not_convert
 def intrinsics_pyramid(intrinsics: tf.Tensor, num_scales: int) -> tf.Tensor:
   """Intrinsics of each scale s = 0..num_scales-1: fx, fy, cx, cy divided by 2**s.
 
