@@ -19,6 +19,9 @@ from vid2depth_indoor import config as config_lib
 from vid2depth_indoor import model as model_lib
 from vid2depth_indoor import train_lib
 
+# Keras 3 stores the optimizer's step counter as `_iterations`.
+ITERATIONS_KEY = 'optimizer/_iterations/.ATTRIBUTES/VARIABLE_VALUE'
+
 
 def make_experiment(data_dir, checkpoint_dir, **train_overrides):
   train = dict(checkpoint_dir=str(checkpoint_dir), train_steps=2, summary_freq=1, save_freq=2)
@@ -116,7 +119,7 @@ def test_killed_run_resumes_at_last_saved_step(synthetic_data_dir, tmp_path):
   saved_path = tf.train.latest_checkpoint(str(run_dir))
   saved_step = int(saved_path.rsplit('-', 1)[1])
   saved_iterations = tf.train.load_checkpoint(saved_path).get_tensor(
-      'optimizer/iterations/.ATTRIBUTES/VARIABLE_VALUE')
+      ITERATIONS_KEY)
   assert int(saved_iterations) == saved_step
 
   resumed = subprocess.run(cmd[:-1] + [f'--train_steps={saved_step + 2}'], env=env,
@@ -125,7 +128,7 @@ def test_killed_run_resumes_at_last_saved_step(synthetic_data_dir, tmp_path):
   assert f'resuming from {saved_path} at step {saved_step}' in resumed.stdout
   assert f'done at step {saved_step + 2}' in resumed.stdout
   final = tf.train.load_checkpoint(tf.train.latest_checkpoint(str(run_dir)))
-  assert int(final.get_tensor('optimizer/iterations/.ATTRIBUTES/VARIABLE_VALUE')) == (
+  assert int(final.get_tensor(ITERATIONS_KEY)) == (
       saved_step + 2)
 
 
