@@ -133,6 +133,7 @@ PROGRAMS = {
     'vid2depth-elwf': 'vid2depth_indoor.elwf_inference:run',
     'vid2depth-stream': 'vid2depth_indoor.stream:run',
     'vid2depth-evaluate': 'vid2depth_indoor.evaluate:run',
+    'vid2depth-predict-egomotion': 'vid2depth_indoor.predict_egomotion:run',
     'vid2depth-import': 'vid2depth_indoor.import_vid2depth:run',
     'vid2depth-gen-data': 'gen_data.gen_data:run',
     'vid2depth-synthetic': 'gen_data.synthetic:run',

@@ -15,9 +15,20 @@ cannot be evaluated (missing prediction, wrong size, non-finite values, no valid
 are listed per frame in the CSV and counted in the table, never averaged in.
 
 Ego-motion (optional): --egomotion_predictions=name=dir, folders of
-`<first frame's rgb timestamp>.npy` float32 [S-1, 6] for the snippet of S consecutive frames of
-the frame list starting there (vid2depth's vectors: egomotion[k] maps camera k+1 into camera k);
-names listed in --flipped_egomotion were trained on flipped frames and are mirrored back.
+`<first frame's rgb timestamp>.npy` float32 [S-1, 6] (vid2depth's vectors: egomotion[k] maps
+camera k+1 into camera k), as vid2depth_indoor/predict_egomotion.py writes them. The .npy file
+of frame i holds the snippet of frames i, i+k, ..., i+(S-1)k of a frame list, and its ground
+truth is those frames' poses, where
+  - k is --egomotion_stride if given, else the sample_every that the folder's egomotion.json
+    records (predict_egomotion.py: the training stride), else 1 (consecutive frames);
+  - S is the json's seq_length, else the file's rows + 1;
+  - the frame list is every frame of the sequence's rgb.txt in order, with its nearest
+    ground-truth pose within 0.02 s (gen_data's indexing and look-up, gen_data/tum.py), for a
+    folder with an egomotion.json or with --dataset_dir alone; the sequence is --dataset_dir,
+    else the test list's (or association file's) folder. A folder without egomotion.json,
+    evaluated with --test_list or --associations, takes the frames of that list (poses from
+    test.txt).
+Names listed in --flipped_egomotion were trained on flipped frames and are mirrored back.
 Defaults come from vid2depth_indoor/config.py (EvalConfig).
 """
 
@@ -28,7 +39,7 @@ if __package__ in (None, ''):
   # `python vid2depth_indoor/evaluate.py`: make the repository root importable.
   sys.path[0] = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
-from typing import Dict, List, Tuple
+from typing import Any, Dict, List, Optional, Tuple
 
 from absl import app
 from absl import flags
@@ -38,6 +49,7 @@ from vid2depth_indoor import app_flags
 from vid2depth_indoor import config as config_lib
 from vid2depth_indoor.evaluation import depth as depth_eval
 from vid2depth_indoor.evaluation import egomotion as ego_eval
+from vid2depth_indoor.evaluation import egomotion_predictions as ego_io
 from vid2depth_indoor.evaluation import rgbd
 from vid2depth_indoor.evaluation import tables
 
@@ -60,6 +72,11 @@ flags.DEFINE_list('egomotion_predictions', [], 'ego-motion prediction sets, name
                   '<first frame timestamp>.npy float32 [S-1, 6] per snippet.')
 flags.DEFINE_list('flipped_egomotion', [], 'names of --egomotion_predictions trained on flipped '
                   'frames (their motions are mirrored back before evaluation).')
+flags.DEFINE_integer('egomotion_stride', 0, 'frames k between consecutive frames of an ego-motion '
+                     'snippet (i, i+k, ...); 0: the sample_every of each folder\'s '
+                     'egomotion.json (predict_egomotion.py), else 1 (consecutive frames).')
+
+EGOMOTION_INFO = ego_io.INFO_FILENAME
 
 
 def config_from_flags() -> config_lib.EvalConfig:
@@ -89,26 +106,73 @@ def parse_named_dirs(entries: List[str], flag: str) -> Dict[str, str]:
   return out
 
 
-def load_frames() -> Tuple[str, List[rgbd.EvalFrame]]:
-  """(description, frames) from --test_list, --associations or --dataset_dir."""
+def load_frames() -> Tuple[str, List[rgbd.EvalFrame], str]:
+  """(description, frames, sequence folder) from --test_list, --associations or --dataset_dir."""
   if FLAGS.test_list and FLAGS.associations:
     app_flags.fail('give --test_list or --associations, not both')
   if FLAGS.test_list:
     root, frames = rgbd.load_test_frames(FLAGS.test_list, FLAGS.dataset_dir or None)
-    return f'{FLAGS.test_list} ({root})', frames
+    return f'{FLAGS.test_list} ({root})', frames, root
   if FLAGS.associations:
-    return FLAGS.associations, rgbd.frames_from_associations(FLAGS.associations,
-                                                            FLAGS.dataset_dir or None)
+    root = FLAGS.dataset_dir or os.path.dirname(os.path.abspath(FLAGS.associations))
+    return FLAGS.associations, rgbd.frames_from_associations(FLAGS.associations, root), root
   if FLAGS.dataset_dir:
     return (f'{FLAGS.dataset_dir}/depth.txt (every depth frame)',
-            rgbd.frames_from_depth_list(FLAGS.dataset_dir))
+            rgbd.frames_from_depth_list(FLAGS.dataset_dir), FLAGS.dataset_dir)
   app_flags.fail('no frames: give --test_list=<data_dir>/test.txt, --associations=<file> or '
                  '--dataset_dir=<TUM sequence>')
-  return '', []
+  return '', [], ''
 
 
-def egomotion_snippets(frames: List[rgbd.EvalFrame], directory: str):
-  """(gt poses per snippet, predictions per snippet, unknown count) for one prediction folder."""
+def read_egomotion_info(directory: str) -> Optional[Dict[str, Any]]:
+  """The folder's egomotion.json (predict_egomotion.py), checked, or None if there is none."""
+  try:
+    info = ego_io.read_info(directory)
+  except ego_io.PredictionError as e:
+    app_flags.fail(str(e))
+  if info is not None and info.get('complete') is False:
+    sys.stderr.write(f'note: {directory}/{EGOMOTION_INFO} says its run did not finish; '
+                     'evaluating the snippets written\n')
+  return info
+
+
+def sequence_frames(dataset_dir: str) -> List[rgbd.EvalFrame]:
+  """Every frame of a TUM-layout sequence's rgb.txt in order, with its nearest ground-truth pose
+  (gen_data's indexing and look-up, as predict_egomotion.py's)."""
+  try:
+    return ego_io.eval_frames(dataset_dir)
+  except ego_io.PredictionError as e:
+    app_flags.fail(f'ego-motion frames: {e}')
+  return []
+
+
+def egomotion_frames(info: Optional[Dict[str, Any]], frames: List[rgbd.EvalFrame],
+                     description: str, sequence_dir: str,
+                     cache: Dict[str, List[rgbd.EvalFrame]]
+                     ) -> Tuple[str, List[rgbd.EvalFrame]]:
+  """(description, frame list) of one ego-motion folder (see the module docstring)."""
+  if info is None and (FLAGS.test_list or FLAGS.associations):
+    return description, frames
+  directory = sequence_dir or str(info.get('dataset_dir', ''))
+  written_for = info.get('dataset_dir') if info else None
+  if written_for and os.path.realpath(str(written_for)) != os.path.realpath(directory):
+    sys.stderr.write(f'note: these ego-motion predictions were written for {written_for}; '
+                     f'evaluating them against {directory}\n')
+  if directory not in cache:
+    cache[directory] = sequence_frames(directory)
+  return f'{directory}/rgb.txt (every frame)', cache[directory]
+
+
+def egomotion_snippets(frames: List[rgbd.EvalFrame], directory: str, stride: int = 1,
+                       seq_length: int = 0):
+  """(gt poses per snippet, predictions per snippet, unknown count) for one prediction folder.
+
+  Args:
+    frames: the frame list the snippets index.
+    directory: the folder of `<first frame's timestamp>.npy` files.
+    stride: k: the snippet starting at frame i is frames i, i+k, ..., i+(S-1)k.
+    seq_length: S (a file with other than S-1 rows is then bad_shape); 0: each file's rows + 1.
+  """
   index = {frame.timestamp: i for i, frame in enumerate(frames)}
   gt, pred, unknown = [], [], 0
   if not os.path.isdir(directory):
@@ -126,9 +190,10 @@ def egomotion_snippets(frames: List[rgbd.EvalFrame], directory: str):
       app_flags.fail(f'{os.path.join(directory, name)}: not a readable .npy ({e})')
     motion = np.asarray(motion).reshape(-1, 6) if np.size(motion) % 6 == 0 else motion
     first = index[timestamp]
-    snippet = frames[first:first + len(motion) + 1]
+    steps = seq_length - 1 if seq_length else len(motion)
+    snippet = frames[first:first + steps * stride + 1:stride]
     poses = [f.pose for f in snippet]
-    if len(snippet) != len(motion) + 1 or any(p is None for p in poses):
+    if len(snippet) != steps + 1 or any(p is None for p in poses):
       gt.append(None)
     else:
       gt.append(np.array(poses))
@@ -150,7 +215,7 @@ def main(argv):
     app_flags.fail(f'--flipped_egomotion names {sorted(unknown_flipped)} that are not in '
                    '--egomotion_predictions')
   try:
-    description, frames = load_frames()
+    description, frames, sequence_dir = load_frames()
     for name, path in sources.items():
       if not os.path.isdir(path):
         app_flags.fail(f'--predictions: {name}={path}: not a folder (expected one '
@@ -168,16 +233,35 @@ def main(argv):
     text.append(note)
     markdown.append(note.replace('\n', '  \n'))
 
-  ego_summaries = []
+  ego_summaries, ego_lists, cache = [], [], {}
+  if FLAGS.egomotion_stride < 0:
+    app_flags.fail(f'--egomotion_stride={FLAGS.egomotion_stride} must be >= 1 (or 0: from '
+                   'egomotion.json)')
   for name, path in ego_sources.items():
-    gt, pred, unknown = egomotion_snippets(frames, path)
+    if not os.path.isdir(path):
+      app_flags.fail(f'--egomotion_predictions: {path} is not a folder')
+    info = read_egomotion_info(path)
+    stride = FLAGS.egomotion_stride or (info['sample_every'] if info else 1)
+    if info and FLAGS.egomotion_stride and FLAGS.egomotion_stride != info['sample_every']:
+      sys.stderr.write(f'note: --egomotion_stride={FLAGS.egomotion_stride} overrides the '
+                       f'sample_every {info["sample_every"]} of {path}/{EGOMOTION_INFO}\n')
+    list_description, ego_frames = egomotion_frames(info, frames, description, sequence_dir,
+                                                    cache)
+    ego_lists.append(f'frames {stride} apart in {list_description}')
+    gt, pred, unknown = egomotion_snippets(ego_frames, path, stride,
+                                           info['seq_length'] if info else 0)
     summary, _ = ego_eval.evaluate_snippets(gt, pred, name, flipped=name in FLAGS.flipped_egomotion)
     if unknown:
       summary.skipped['not_in_frame_list'] = unknown
       summary.snippets_skipped += unknown
     ego_summaries.append(summary)
   if ego_summaries:
-    title = 'Ego-motion (snippets; ATE (SfMLearner) = sqrt(sum |e|^2) / N, mean +- std)'
+    if len(set(ego_lists)) == 1:
+      snippets = f'snippets of {ego_lists[0]}'
+    else:
+      snippets = '; '.join(f'{name}: {what}' for name, what in zip(ego_sources, ego_lists))
+    title = (f'Ego-motion ({snippets}; ATE (SfMLearner) = sqrt(sum |e|^2) / N, '
+             'mean +- std)')
     text.append(tables.egomotion_table(ego_summaries, title=title))
     markdown.append(tables.egomotion_table(ego_summaries, markdown=True, title=title))
 
