@@ -5,8 +5,10 @@ Under CI=true a test that needs ../shared/data or a compiled op library FAILS wh
 comes from VID2DEPTH_SHARED_DATA (default: ../shared/data beside the repository).
 """
 
+import gc
 import os
 import pathlib
+import sys
 
 import pytest
 
@@ -107,3 +109,32 @@ def synthetic_data_dir(synthetic_sequence, tmp_path_factory) -> pathlib.Path:
                                   sample_every=SYNTHETIC_DATA_SAMPLE_EVERY, num_threads=1),
                     Reporter(quiet=True))
   return out
+
+
+def _rss_mib() -> float:
+  """This process's resident memory in MiB (Linux), 0 where /proc is absent."""
+  try:
+    with open('/proc/self/statm') as f:
+      return int(f.read().split()[1]) * os.sysconf('SC_PAGE_SIZE') / 2**20
+  except (OSError, ValueError, IndexError):
+    return 0.0
+
+
+@pytest.fixture(autouse=True)
+def _release_tensorflow_memory(request):
+  """Frees each test's models and traced functions before the next test.
+
+  Every model here has vid2depth's 31.6 M depth parameters (126 MB, plus Adam's two moments and
+  the traced graphs) even at 64x32; without this, Keras' global state and reference cycles kept
+  them alive and one pytest process grew past 19 GB over the suite (OOM-killed on a 24 GiB
+  machine). VID2DEPTH_TEST_RSS=<file> appends '<rss MiB> <test id>' after each test.
+  """
+  yield
+  if 'keras' in sys.modules or 'tensorflow' in sys.modules:
+    import keras  # pylint: disable=import-outside-toplevel
+    keras.backend.clear_session()
+  gc.collect()
+  log = os.environ.get('VID2DEPTH_TEST_RSS')
+  if log:
+    with open(log, 'a') as f:
+      f.write(f'{_rss_mib():.0f} {request.node.nodeid}\n')
