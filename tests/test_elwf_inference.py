@@ -13,17 +13,10 @@ import pytest
 from PIL import Image
 
 from tests.conftest import REPO_ROOT
-from tests.test_ensemble import A, B, HEIGHT, WIDTH, fake_member_dir
+from tests.test_ensemble import A, B, HEIGHT, WIDTH, member_dirs  # pylint: disable=unused-import
 from vid2depth_indoor.data import format as format_lib
 
 PROGRAM = REPO_ROOT / 'vid2depth_indoor' / 'elwf_inference.py'
-
-
-@pytest.fixture(scope='module')
-def member_dirs(tmp_path_factory):
-  root = tmp_path_factory.mktemp('members')
-  return (fake_member_dir(root / 'unflipped', **A),
-          fake_member_dir(root / 'flipped', **B, flipped=True))
 
 
 def run_program(*args):

@@ -14,20 +14,13 @@ import pytest
 
 from tests.conftest import REPO_ROOT
 from tests.test_elwf_inference import expected_elwf_depth
-from tests.test_ensemble import A, B, HEIGHT, WIDTH, fake_member_dir
+from tests.test_ensemble import HEIGHT, WIDTH, member_dirs  # pylint: disable=unused-import
 from vid2depth_indoor.data import format as format_lib
 
 cv2 = pytest.importorskip('cv2')
 
 PROGRAM = REPO_ROOT / 'vid2depth_indoor' / 'stream.py'
 FRAMES = 12
-
-
-@pytest.fixture(scope='module')
-def member_dirs(tmp_path_factory):
-  root = tmp_path_factory.mktemp('members')
-  return (fake_member_dir(root / 'unflipped', **A),
-          fake_member_dir(root / 'flipped', **B, flipped=True))
 
 
 @pytest.fixture(scope='module')
@@ -47,15 +40,8 @@ def video(tmp_path_factory):
 
 def decoded_frames(path):
   """The input video as the program sees it: decoded RGB, resized to the model size."""
-  capture = cv2.VideoCapture(path)
-  frames = []
-  while True:
-    ok, bgr = capture.read()
-    if not ok:
-      break
-    frames.append(format_lib.resize_image(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB), WIDTH, HEIGHT))
-  capture.release()
-  return frames
+  return [format_lib.resize_image(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB), WIDTH, HEIGHT)
+          for bgr in read_video(path)]
 
 
 def read_video(path):
