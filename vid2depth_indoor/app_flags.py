@@ -84,6 +84,12 @@ def fail(message: str, code: int = 1) -> None:
   sys.exit(code)
 
 
+def reject_extra_arguments(argv) -> None:
+  """fail()s when absl left positional arguments in argv (a flag written without --)."""
+  if len(argv) > 1:
+    fail(f'unexpected arguments {argv[1:]}; flags look like --name=value')
+
+
 def expand_flagfiles(argv, _depth: int = 0):
   """Inlines every --flagfile=F argument, resolving a flagfile named INSIDE a flagfile relative
   to that file's folder (absl resolves it against the working directory, so the shipped

@@ -205,8 +205,7 @@ def ensemble_from_flags() -> config_lib.EnsembleConfig:
 
 def main(argv):
   logging.set_verbosity(logging.WARNING)  # TensorFlow's INFO lines would bury the progress.
-  if len(argv) > 1:
-    app_flags.fail(f'unexpected arguments {argv[1:]}; flags look like --name=value')
+  app_flags.reject_extra_arguments(argv)
   try:
     options = ensemble_from_flags()
   except config_lib.ConfigError as e:

@@ -202,8 +202,7 @@ def egomotion_snippets(frames: List[rgbd.EvalFrame], directory: str, stride: int
 
 
 def main(argv):
-  if len(argv) > 1:
-    app_flags.fail(f'unexpected arguments {argv[1:]}; flags look like --name=value')
+  app_flags.reject_extra_arguments(argv)
   try:
     config = config_from_flags()
   except config_lib.ConfigError as e:

@@ -54,8 +54,7 @@ def explicit_export_options() -> dict:
 
 def main(argv):
   logging.set_verbosity(logging.WARNING)  # TensorFlow's INFO lines would bury the summary.
-  if len(argv) > 1:
-    app_flags.fail(f'unexpected arguments {argv[1:]}; flags look like --name=value')
+  app_flags.reject_extra_arguments(argv)
   if not os.path.isdir(FLAGS.checkpoint_dir):
     app_flags.fail(f'--checkpoint_dir={FLAGS.checkpoint_dir}: no such directory')
   try:

@@ -45,8 +45,7 @@ def options_from_flags() -> config_lib.ImportConfig:
 
 
 def main(argv):
-  if len(argv) > 1:
-    app_flags.fail(f'unexpected arguments {argv[1:]}; flags look like --name=value')
+  app_flags.reject_extra_arguments(argv)
   try:
     options = options_from_flags()
   except config_lib.ConfigError as e:

@@ -62,8 +62,7 @@ flags.DEFINE_bool('overwrite', False, 'Delete the .npy files and egomotion.json 
 
 def main(argv):
   logging.set_verbosity(logging.WARNING)  # TensorFlow's INFO lines would bury the progress.
-  if len(argv) > 1:
-    app_flags.fail(f'unexpected arguments {argv[1:]}; flags look like --name=value')
+  app_flags.reject_extra_arguments(argv)
   for name in ('model_dir', 'dataset_dir', 'output_dir'):
     if not FLAGS[name].value:
       app_flags.fail(f'--{name} is required')

@@ -263,8 +263,7 @@ def report(stats: Stats, batch_size: int, camera: bool,
 
 def main(argv):
   logging.set_verbosity(logging.WARNING)  # TensorFlow's INFO lines would bury the progress.
-  if len(argv) > 1:
-    app_flags.fail(f'unexpected arguments {argv[1:]}; flags look like --name=value')
+  app_flags.reject_extra_arguments(argv)
   try:
     options = app_flags.section_from_flags(config_lib.EnsembleConfig, _ENSEMBLE_FIELDS)
   except config_lib.ConfigError as e:

@@ -41,8 +41,7 @@ def experiment_from_flags() -> config_lib.ExperimentConfig:
 
 
 def main(argv):
-  if len(argv) > 1:
-    app_flags.fail(f'unexpected arguments {argv[1:]}; flags look like --name=value')
+  app_flags.reject_extra_arguments(argv)
   for name in ('data_dir', 'checkpoint_dir'):
     if not FLAGS[name].value:
       app_flags.fail(f'--{name} is required')
