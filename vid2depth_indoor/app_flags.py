@@ -24,6 +24,7 @@ _CHOICES = {
     'mask_edge_rule': ('original', 'inclusive'),
     'inverse_motion': ('negate', 'matrix'),
     'icp_decomposition': ('original', 'exact'),
+    'smooth_normalization': config_lib.SMOOTH_NORMALIZATIONS,
     'flip_mode': ('mirror', 'direct'),
     'member_normalization': ('none', 'median'),
     'combine': ('mean', 'pp'),

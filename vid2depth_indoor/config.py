@@ -21,6 +21,7 @@ NUM_SCALES = 4
 """Disparity scales of the depth network (vid2depth's NUM_SCALES)."""
 
 LOSS_MODES = ('paper', 'vid2depth')
+SMOOTH_NORMALIZATIONS = ('none', 'mean')
 PRECISIONS = ('float32', 'mixed_bfloat16')
 BATCH_NORM_MODES = ('inference', 'batch_stats')
 EXPORT_PRECISIONS = ('float32', 'bfloat16')
@@ -265,6 +266,9 @@ class LossConfig:
       regulariser but never applies it).
     icp_decomposition: 'original' (the op's Rz.Ry.Rx read-back, exact only near identity) or
       'exact' (the inverse of the Rx.Ry.Rz composition).
+    smooth_normalization: 'none' (the original: smoothness of the raw disparity, so its cost
+      grows with the disparity's global scale) or 'mean' (each disparity map divided by its own
+      spatial mean first, as monodepth2 does: scale-invariant; a deviation).
   """
   loss_mode: str = 'paper'
   reconstr_weight: float = 0.85
@@ -276,6 +280,7 @@ class LossConfig:
   inverse_motion: str = 'negate'
   apply_weight_decay: bool = False
   icp_decomposition: str = 'original'
+  smooth_normalization: str = 'none'
 
   def __post_init__(self):
     _check_choice('loss_mode', self.loss_mode, LOSS_MODES)
@@ -283,6 +288,7 @@ class LossConfig:
     _check_choice('mask_edge_rule', self.mask_edge_rule, ('original', 'inclusive'))
     _check_choice('inverse_motion', self.inverse_motion, ('negate', 'matrix'))
     _check_choice('icp_decomposition', self.icp_decomposition, ('original', 'exact'))
+    _check_choice('smooth_normalization', self.smooth_normalization, SMOOTH_NORMALIZATIONS)
     for name in ('reconstr_weight', 'ssim_weight', 'smooth_weight', 'icp_weight'):
       _check(getattr(self, name) >= 0, f'{name}={getattr(self, name)} must be >= 0')
 

@@ -88,6 +88,24 @@ def test_smoothness_matches_reference_and_is_edge_aware():
   assert float(terms['smooth']) == 0.0
 
 
+def test_mean_normalised_smoothness_is_scale_invariant():
+  disparity = _rand((2, 6, 7, 1), 9) * 3 + 0.5
+  image = _rand((2, 6, 7, 3), 10)
+  # Independent reference: the numpy smoothness of each map divided by its own mean.
+  normalised = disparity / disparity.mean(axis=(1, 2), keepdims=True)
+  terms, _ = smoothness.smoothness_loss(disparity, image, 'mean')
+  assert float(terms['smooth']) == pytest.approx(numpy_reference.smoothness(normalised, image),
+                                                 rel=1e-5)
+  # The original's term grows with the global scale of disparity; the normalised one does not.
+  raw_1, _ = smoothness.smoothness_loss(disparity, image)
+  raw_5, _ = smoothness.smoothness_loss(5 * disparity, image)
+  norm_5, _ = smoothness.smoothness_loss(5 * disparity, image, 'mean')
+  assert float(raw_5['smooth']) == pytest.approx(5 * float(raw_1['smooth']), rel=1e-5)
+  assert float(norm_5['smooth']) == pytest.approx(float(terms['smooth']), rel=1e-5)
+  with pytest.raises(ValueError, match='normalization'):
+    smoothness.smoothness_loss(disparity, image, 'max')
+
+
 def test_terms_refuse_bfloat16():
   x = tf.zeros([1, 4, 4, 3], tf.bfloat16)
   with pytest.raises(geometry.GeometryInputError, match='bfloat16'):

@@ -35,16 +35,18 @@ def gradient_y(image: tf.Tensor) -> tf.Tensor:
 
 
 @tf.autograph.experimental.do_not_convert
-def smoothness_loss(disparity: tf.Tensor,
-                    image: tf.Tensor) -> Tuple[Dict[str, tf.Tensor], Dict[str, tf.Tensor]]:
+def smoothness_loss(disparity: tf.Tensor, image: tf.Tensor, normalization: str = 'none'
+                    ) -> Tuple[Dict[str, tf.Tensor], Dict[str, tf.Tensor]]:
   """mean|dx d * exp(-mean_c|dx I|)| + mean|dy d * exp(-mean_c|dy I|)| (vid2depth).
 
-  On DISPARITY, unnormalised (vid2depth acts on the network's disparity although it names the
-  function depth_smoothness); means over all elements of each difference map.
+  On DISPARITY, unnormalised by default (vid2depth acts on the network's disparity although it
+  names the function depth_smoothness); means over all elements of each difference map.
 
   Args:
     disparity: float32 [B, H, W, 1], the network's disparity at this scale.
     image: float32 [B, H, W, 3], the frame at the same scale, in [0, 1].
+    normalization: 'none' (the original) or 'mean': d is first divided by its own spatial mean
+      per image (monodepth2), so the term no longer grows with the disparity's global scale.
 
   Returns:
     terms: {'smooth': float32 scalar}, unweighted (the caller applies 1/2^s).
@@ -55,6 +57,10 @@ def smoothness_loss(disparity: tf.Tensor,
   checks.check_same_dtype('smoothness_loss', [('disparity', disparity), ('image', image)])
   checks.check_shapes('smoothness_loss', [('disparity', disparity, ('B', 'H', 'W', 1)),
                                           ('image', image, ('B', 'H', 'W', 'C'))])
+  if normalization == 'mean':
+    disparity = disparity / (tf.reduce_mean(disparity, axis=[1, 2], keepdims=True) + 1e-7)
+  elif normalization != 'none':
+    raise ValueError(f'smoothness: normalization={normalization!r} is not one of none, mean')
   weights_x = tf.exp(-tf.reduce_mean(tf.abs(gradient_x(image)), axis=3, keepdims=True))
   weights_y = tf.exp(-tf.reduce_mean(tf.abs(gradient_y(image)), axis=3, keepdims=True))
   smooth = (tf.reduce_mean(tf.abs(gradient_x(disparity) * weights_x))

@@ -281,7 +281,7 @@ def compute_losses(image_stack: tf.Tensor, disparities: Sequence[Sequence[tf.Ten
       smooth_frames = [mid] if legacy_mode else list(range(seq_length))
       terms, _ = smoothness.smoothness_loss(
           tf.concat([disparities[i][s] for i in smooth_frames], axis=0),
-          tf.concat([frame(i, s) for i in smooth_frames], axis=0))
+          tf.concat([frame(i, s) for i in smooth_frames], axis=0), config.smooth_normalization)
       smooth.append(scale_weight * len(smooth_frames) * terms['smooth'])
     if use_icp:
       # The 3D loss on native clouds: p = target frame j, q = source frame i; weight 1/2^s.
