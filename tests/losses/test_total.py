@@ -162,6 +162,23 @@ def test_modes_and_weights_differ_where_they_should():
       key.startswith('ssim_error/') for key in only_l1.maps)
 
 
+def test_smooth_normalization_reaches_the_smoothness_term():
+  stack, disparities, ego = _inputs(3)
+  k, k_inv = _intrinsics()
+  cfg = config.LossConfig(smooth_normalization='mean')
+  scaled = [[4.0 * d for d in frame] for frame in disparities]
+  raw = total.compute_losses(stack, disparities, ego, k, k_inv, config.LossConfig())
+  raw_scaled = total.compute_losses(stack, scaled, ego, k, k_inv, config.LossConfig())
+  norm = total.compute_losses(stack, disparities, ego, k, k_inv, cfg)
+  norm_scaled = total.compute_losses(stack, scaled, ego, k, k_inv, cfg)
+  # The original's term scales with disparity; the normalised one is unchanged by it.
+  assert float(raw_scaled.terms['smooth']) == pytest.approx(4 * float(raw.terms['smooth']),
+                                                            rel=1e-5)
+  assert float(norm_scaled.terms['smooth']) == pytest.approx(float(norm.terms['smooth']),
+                                                             rel=1e-5)
+  assert abs(float(norm.terms['smooth']) - float(raw.terms['smooth'])) > 1e-4
+
+
 @pytest.mark.parametrize('mode', ['paper', 'vid2depth'])
 def test_gradients_are_finite(mode):
   stack, disparities, ego = _inputs(3)

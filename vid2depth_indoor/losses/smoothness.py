@@ -5,6 +5,7 @@ from typing import Dict, Tuple
 import numpy as np
 import tensorflow as tf
 
+from vid2depth_indoor import config as config_lib
 from vid2depth_indoor.geometry import checks
 
 
@@ -60,7 +61,8 @@ def smoothness_loss(disparity: tf.Tensor, image: tf.Tensor, normalization: str =
   if normalization == 'mean':
     disparity = disparity / (tf.reduce_mean(disparity, axis=[1, 2], keepdims=True) + 1e-7)
   elif normalization != 'none':
-    raise ValueError(f'smoothness: normalization={normalization!r} is not one of none, mean')
+    raise ValueError(f'smoothness: normalization={normalization!r} is not one of '
+                     f'{", ".join(config_lib.SMOOTH_NORMALIZATIONS)}')
   weights_x = tf.exp(-tf.reduce_mean(tf.abs(gradient_x(image)), axis=3, keepdims=True))
   weights_y = tf.exp(-tf.reduce_mean(tf.abs(gradient_y(image)), axis=3, keepdims=True))
   smooth = (tf.reduce_mean(tf.abs(gradient_x(disparity) * weights_x))
