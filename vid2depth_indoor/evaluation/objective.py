@@ -35,6 +35,7 @@ import numpy as np
 from vid2depth_indoor import config as config_lib
 from vid2depth_indoor.data import format as data_format
 from vid2depth_indoor.evaluation import egomotion
+from vid2depth_indoor.evaluation import egomotion_predictions
 
 FormatError = data_format.FormatError
 
@@ -175,11 +176,10 @@ def start_disparity(inputs: Dict, model: config_lib.ModelConfig, seed: int = 0) 
   """Mean full-resolution disparity of a freshly initialised DepthNet on a snippet's frames
   (batch statistics, as in the first training steps)."""
   import keras  # pylint: disable=import-outside-toplevel
-  from vid2depth_indoor.networks import depth_net  # pylint: disable=import-outside-toplevel
+  from vid2depth_indoor import model as model_lib  # pylint: disable=import-outside-toplevel
   keras.utils.set_random_seed(seed)
-  net = depth_net.DepthNet(disp_scaling=model.disp_scaling, min_disp=model.min_disp,
-                           batch_norm_decay=model.batch_norm_decay,
-                           batch_norm_epsilon=model.batch_norm_epsilon)
+  # The training model's own depth tower (built from the ModelConfig in one place).
+  net = model_lib.Vid2DepthModel(config_lib.ExperimentConfig(model=model)).depth_net
   stack = inputs['image_stack']
   frames = np.concatenate([stack[..., 3 * i:3 * i + 3] for i in range(stack.shape[-1] // 3)])
   return float(np.mean(net(frames, training=True)[0]))
@@ -209,14 +209,15 @@ def objective_report(frames: Sequence, intrinsics: np.ndarray, loss: config_lib.
     FormatError: no snippet could be evaluated.
   """
   config_lib.check_image_size(img_height, img_width)
-  starts = list(range(0, len(frames) - (seq_length - 1) * stride, stride))
+  # Training snippets: every stride-th start (gen_data's targets are every stride-th frame).
+  starts = list(egomotion_predictions.snippet_starts(len(frames), seq_length, stride))[::stride]
   if max_snippets and len(starts) > max_snippets:
     starts = [starts[i] for i in np.linspace(0, len(starts) - 1, max_snippets).astype(int)]
   rows: List[Dict[str, float]] = []
   skipped = 0
   start = None
   for n, first in enumerate(starts, start=1):
-    snippet = [frames[first + j * stride] for j in range(seq_length)]
+    snippet = [frames[i] for i in egomotion_predictions.snippet_frames(first, seq_length, stride)]
     try:
       inputs = snippet_inputs(snippet, intrinsics, img_width, img_height, depth_scale)
     except FormatError as e:
