@@ -369,12 +369,9 @@ def generate(config: GenDataConfig, reporter: Optional[Reporter] = None) -> Summ
     # 2. Source size and output intrinsics.
     try:
       src_w, src_h = _source_size(dataclasses.replace(seq, frames=frames))
-    except data_format.FormatError as e:
+      tum.check_preset_size(config.camera, is_preset, src_w, src_h, config.dataset_dir)
+    except (data_format.FormatError, tum.SequenceError) as e:
       raise GenDataError(str(e)) from None
-    if is_preset and (src_w, src_h) != (640, 480):
-      raise GenDataError(f'{config.dataset_dir}: frames are {src_w}x{src_h} but the '
-                         f'--camera={config.camera} intrinsics are for 640x480; pass '
-                         '--intrinsics=fx,fy,cx,cy for this resolution')
     k_out = data_format.scale_intrinsics(k_src, config.img_width / src_w,
                                          config.img_height / src_h)
 

@@ -228,6 +228,22 @@ def camera_intrinsics(camera: str, intrinsics: str) -> Tuple[np.ndarray, Tuple[f
   return cam.matrix(), cam.distortion, True
 
 
+def check_preset_size(camera: str, is_preset: bool, width: int, height: int,
+                      dataset_dir: str) -> None:
+  """Refuses a --camera preset (calibrated at its native size) for frames of another size.
+
+  Raises:
+    SequenceError: is_preset and the frames are not the preset camera's size.
+  """
+  if not is_preset:
+    return
+  cam = TUM_CAMERAS[camera]
+  if (width, height) != (cam.width, cam.height):
+    raise SequenceError(f'{dataset_dir}: frames are {width}x{height} but the --camera={camera} '
+                        f'intrinsics are for {cam.width}x{cam.height}; pass '
+                        '--intrinsics=fx,fy,cx,cy for this resolution')
+
+
 def load_tum_sequence(dataset_dir: str, max_difference: float, reporter) -> 'Sequence':
   """Reads a TUM RGB-D folder into a Sequence (frames in rgb.txt order, depth and poses joined).
 

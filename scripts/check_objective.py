@@ -51,13 +51,13 @@ flags.DEFINE_string('mean_disparities', '0.2,1,5', 'Mean disparities at which to
 
 
 def _source_intrinsics(frames):
-  """K at the source resolution: --intrinsics as given, a --camera preset scaled from 640x480."""
+  """K at the source resolution, by gen_data's rules: --intrinsics as given, or a --camera
+  preset, which only frames of the preset's size may use."""
   from gen_data import tum  # pylint: disable=import-outside-toplevel
   from vid2depth_indoor.data import format as data_format  # pylint: disable=import-outside-toplevel
   k, _, is_preset = tum.camera_intrinsics(FLAGS.camera, FLAGS.intrinsics)
-  if is_preset:
-    width, height = data_format.image_size(frames[0].rgb_file)
-    k = data_format.scale_intrinsics(k, width / 640.0, height / 480.0)
+  width, height = data_format.image_size(frames[0].rgb_file)
+  tum.check_preset_size(FLAGS.camera, is_preset, width, height, FLAGS.dataset_dir)
   return k
 
 

@@ -162,3 +162,14 @@ def test_program_bad_input_is_one_line(tmp_path):
   assert result.stderr.strip().count('\n') == 0 and 'not a folder' in result.stderr
   result = run_check(['--dataset_dir=x', '--img_width=100'])
   assert result.returncode == 1 and 'divisible by 16' in result.stderr
+
+
+def test_program_refuses_a_camera_preset_at_another_size_as_gen_data_does(tmp_path):
+  from gen_data import synthetic  # pylint: disable=import-outside-toplevel
+  sequence = tmp_path / 'small'
+  synthetic.generate_sequence(str(sequence), num_frames=12, seed=3, width=320, height=240,
+                              num_workers=1, log=None)
+  result = run_check([f'--dataset_dir={sequence}', '--camera=freiburg3', '--img_width=64',
+                      '--img_height=32'])
+  assert result.returncode == 1
+  assert 'frames are 320x240 but the --camera=freiburg3 intrinsics are for 640x480' in result.stderr
