@@ -15,6 +15,12 @@ vid2depth_indoor.config.GenDataConfig. Examples:
 sources); on, they are undistorted with TUM's coefficients before resizing (the strips only:
 test.txt still lists the recorded frames, to which the depth is registered).
 
+--dataset_dir=A,B,C: several sequences, each cut into snippets on its own (its own folder under
+--data_dir), one train.txt, and a test.txt block per sequence. --snippet_stride=N (or a list,
+e.g. 1,2): snippet frames N training frames apart. --rectify=groundtruth|estimated: weak
+rectification (Bian et al. 2020), each non-middle frame rotated to the middle frame's
+orientation (gen_data/rectify.py).
+
 Imports no TensorFlow: it forks worker processes.
 """
 
@@ -74,6 +80,8 @@ flags.DEFINE_float('static_min_translation', _default('static_min_translation'),
                    _doc('static_min_translation'))
 flags.DEFINE_string('depth_dir', _default('depth_dir'), _doc('depth_dir'))
 flags.DEFINE_float('video_fps', _default('video_fps'), _doc('video_fps'))
+flags.DEFINE_string('snippet_stride', _default('snippet_stride'), _doc('snippet_stride'))
+flags.DEFINE_enum('rectify', _default('rectify'), list(_C.RECTIFY_MODES), _doc('rectify'))
 flags.mark_flags_as_required(['dataset_dir', 'data_dir'])
 
 FLAGS = flags.FLAGS

@@ -115,7 +115,9 @@ class GenDataConfig:
   Attributes:
     dataset_name: 'tum' (a TUM RGB-D sequence folder, also what synthetic.py writes) or 'video'
       (a video file or a folder of images).
-    dataset_dir: the source: a TUM sequence folder, a video file or an image folder.
+    dataset_dir: the source: a TUM sequence folder, a video file or an image folder; several,
+      comma-separated, are each cut into snippets on their own (none across two), into one
+      train.txt and a test.txt with one block per sequence (INTERFACES.md).
     data_dir: output folder (snippet strips, train.txt, test.txt).
     seq_length: frames per snippet S (target in the middle).
     img_height: output frame height.
@@ -138,6 +140,14 @@ class GenDataConfig:
     depth_dir: video only: folder of 16-bit depth PNGs matching the frames (makes the test set
       evaluable).
     video_fps: video only: frame rate for timestamps (0: the file's, else 30).
+    snippet_stride: N, or a comma list of them ('1,2'): a snippet is seq_length training frames
+      N training frames apart (N * sample_every source frames), one per possible start; a list
+      takes the union (a snippet of stride N > 1 is named `<target stamp>_s<N>`). '1' is
+      vid2depth's consecutive training frames. Training and test frames do not change.
+    rectify: weak rectification (Bian et al. 2020): 'none' (strips as recorded), 'groundtruth'
+      (each non-middle frame warped by K R K^-1 to remove its rotation relative to the middle
+      frame, R from groundtruth.txt) or 'estimated' (R from the two images: SIFT, essential
+      matrix); the removed rotations are written beside the strips (`<frame_id>_rot.txt`).
   """
   dataset_name: str = 'tum'
   dataset_dir: str = ''
@@ -159,6 +169,31 @@ class GenDataConfig:
   static_min_translation: float = 0.0
   depth_dir: str = ''
   video_fps: float = 0.0
+  snippet_stride: str = '1'
+  rectify: str = 'none'
+
+  RECTIFY_MODES = ('none', 'estimated', 'groundtruth')  # No annotation: a constant, not a field.
+
+  def snippet_strides(self) -> Tuple[int, ...]:
+    """snippet_stride parsed: the distinct strides N >= 1 in the order given.
+
+    Raises:
+      ConfigError: an empty list, a value that is not a positive integer, or a repeat.
+    """
+    text = str(self.snippet_stride).strip()
+    fix = 'pass positive integers, e.g. --snippet_stride=1 or --snippet_stride=1,2'
+    try:
+      strides = tuple(int(v) for v in text.split(','))
+    except ValueError:
+      raise ConfigError(f'snippet_stride={text!r} is not an integer or a comma list of '
+                        f'integers; {fix}') from None
+    _check(all(n >= 1 for n in strides), f'snippet_stride={text!r} must be >= 1; {fix}')
+    _check(len(set(strides)) == len(strides), f'snippet_stride={text!r} repeats a stride; {fix}')
+    return strides
+
+  def dataset_dirs(self) -> Tuple[str, ...]:
+    """dataset_dir split at commas (empty parts dropped)."""
+    return tuple(d.strip() for d in self.dataset_dir.split(',') if d.strip())
 
   def __post_init__(self):
     _check_choice('dataset_name', self.dataset_name, DATASET_NAMES)
@@ -176,6 +211,8 @@ class GenDataConfig:
     _check(self.static_min_translation >= 0,
            f'static_min_translation={self.static_min_translation} must be >= 0')
     _check(self.video_fps >= 0, f'video_fps={self.video_fps} must be >= 0')
+    self.snippet_strides()
+    _check_choice('rectify', self.rectify, self.RECTIFY_MODES)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -221,10 +258,13 @@ class ModelConfig:
     precision: 'float32', or 'mixed_bfloat16' to run only the networks in bfloat16 (geometry,
       sampling, losses and ICP inputs stay float32: bfloat16 resolves pixel coordinates near 300
       only to 2 px).
-    disp_scaling: sigmoid output scaling of the disparity heads (DISP_SCALING).
+    disp_scaling: sigmoid output scaling of the disparity heads (DISP_SCALING): disparity =
+      disp_scaling * sigmoid + min_disp, so it also sets the starting disparity (about
+      min_disp + disp_scaling / 2 at initialisation).
     min_disp: disparity offset (MIN_DISP); disparity lies in (min_disp, min_disp + disp_scaling).
     egomotion_scaling: factor on the pose net's mean-pooled output (0.01 in vid2depth).
-    batch_norm_decay: slim batch-norm moving-average decay (Keras momentum).
+    batch_norm_decay: slim batch-norm moving-average decay (Keras momentum); a lower decay lets
+      the moving averages follow the batch statistics within a short run.
     batch_norm_epsilon: slim batch-norm epsilon.
     weight_decay: L2 scale on conv weights (WEIGHT_REG). vid2depth declares it but never adds
       it to the loss; LossConfig.apply_weight_decay decides.
@@ -269,6 +309,15 @@ class LossConfig:
     smooth_normalization: 'none' (the original: smoothness of the raw disparity, so its cost
       grows with the disparity's global scale) or 'mean' (each disparity map divided by its own
       spatial mean first, as monodepth2 does: scale-invariant; a deviation).
+    min_reprojection: monodepth2's per-pixel minimum reprojection (a deviation): per target
+      frame and scale each pixel takes the source whose combined error reconstr_weight * L1 +
+      ssim_weight * SSIM is smallest (a source that cannot see the pixel is never chosen);
+      'reconstr' and 'ssim' are then that source's masked L1 and SSIM, one term per target
+      instead of one per pair. A target with a single source is unchanged.
+    automask: monodepth2's auto-masking of stationary pixels (a deviation): a pixel whose
+      combined error against the unwarped source frame(s) is strictly smaller than its warped
+      error (the selected source's with min_reprojection, else each pair's own) is left out of
+      the L1 and SSIM means.
   """
   loss_mode: str = 'paper'
   reconstr_weight: float = 0.85
@@ -281,6 +330,8 @@ class LossConfig:
   apply_weight_decay: bool = False
   icp_decomposition: str = 'original'
   smooth_normalization: str = 'none'
+  min_reprojection: bool = False
+  automask: bool = False
 
   def __post_init__(self):
     _check_choice('loss_mode', self.loss_mode, LOSS_MODES)
@@ -312,6 +363,12 @@ class TrainConfig:
     seed: TF, NumPy and Python seeds (8964 in vid2depth).
     recalibrate_bn_steps: after training, recompute the batch-norm moving statistics over this
       many training batches (0: off). Decay 0.999 needs thousands of steps to settle.
+    val_list: a gen_data test.txt to validate on against ground-truth depth while training
+      ('' = no validation): AbsRel, RMSE and delta<1.25 (median-scaled) beside the constant-depth
+      baseline, the best checkpoint by AbsRel kept in <checkpoint_dir>/best/.
+    val_freq: validate every this many steps (and at the last step) when val_list is given.
+    val_max_frames: validate on this many frames with ground-truth depth, spread evenly over
+      val_list (0: all of them).
   """
   checkpoint_dir: str = ''
   pretrained_ckpt: str = ''
@@ -326,9 +383,14 @@ class TrainConfig:
   keep_checkpoints: int = 5
   seed: int = 8964
   recalibrate_bn_steps: int = 0
+  val_list: str = ''
+  val_freq: int = 250
+  val_max_frames: int = 128
 
   def __post_init__(self):
     _check(self.train_steps >= 0, f'train_steps={self.train_steps} must be >= 0')
+    _check(self.val_freq >= 1, f'val_freq={self.val_freq} must be >= 1')
+    _check(self.val_max_frames >= 0, f'val_max_frames={self.val_max_frames} must be >= 0')
     _check(self.epochs >= 0, f'epochs={self.epochs} must be >= 0')
     _check(self.learning_rate > 0, f'learning_rate={self.learning_rate} must be > 0')
     _check(self.summary_freq >= 1, f'summary_freq={self.summary_freq} must be >= 1')

@@ -58,8 +58,9 @@ FLAGS = flags.FLAGS
 flags.DEFINE_string('test_list', '', 'gen_data test list (<data_dir>/test.txt or its folder).')
 flags.DEFINE_string('associations', '', 'instead of --test_list: a TUM association file '
                     '(rgb_ts rgb_path depth_ts depth_path), paths relative to --dataset_dir.')
-flags.DEFINE_string('dataset_dir', '', 'the sequence folder: overrides test.txt\'s header; the '
-                    'root of --associations; alone, every frame of its depth.txt is evaluated.')
+flags.DEFINE_string('dataset_dir', '', 'the sequence folder: overrides a one-sequence '
+                    'test.txt\'s header; the root of --associations; alone, every frame of its '
+                    'depth.txt is evaluated.')
 flags.DEFINE_list('predictions', [], 'prediction sets, name=dir[,name=dir...] (a bare dir is '
                   'named after its folder); each dir holds <rgb timestamp>.npy depth maps.')
 flags.DEFINE_enum('dataset', config_lib.EvalConfig.dataset, tuple(config_lib.DEPTH_RANGES),
@@ -111,8 +112,13 @@ def load_frames() -> Tuple[str, List[rgbd.EvalFrame], str]:
   if FLAGS.test_list and FLAGS.associations:
     app_flags.fail('give --test_list or --associations, not both')
   if FLAGS.test_list:
-    root, frames = rgbd.load_test_frames(FLAGS.test_list, FLAGS.dataset_dir or None)
-    return f'{FLAGS.test_list} ({root})', frames, root
+    # One block per source sequence; --dataset_dir (an override) is refused for several.
+    blocks = rgbd.load_test_blocks(FLAGS.test_list, FLAGS.dataset_dir or None)
+    frames = [frame for _, block_frames in blocks for frame in block_frames]
+    if len(blocks) == 1:
+      return f'{FLAGS.test_list} ({blocks[0][0]})', frames, blocks[0][0]
+    # No one sequence folder: ego-motion folders use their egomotion.json's dataset_dir.
+    return f'{FLAGS.test_list} ({len(blocks)} sequences)', frames, ''
   if FLAGS.associations:
     root = FLAGS.dataset_dir or os.path.dirname(os.path.abspath(FLAGS.associations))
     return FLAGS.associations, rgbd.frames_from_associations(FLAGS.associations, root), root

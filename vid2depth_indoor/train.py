@@ -25,8 +25,9 @@ FLAGS = flags.FLAGS
 
 _DATA_FIELDS = ('data_dir', 'img_height', 'img_width', 'seq_length', 'batch_size', 'flip_images',
                 'augment', 'shuffle_buffer', 'num_parallel_calls')
+_MODEL_FIELDS = ('legacy_mode', 'precision', 'disp_scaling', 'batch_norm_decay')
 app_flags.define_flags(config_lib.DataConfig, _DATA_FIELDS)
-app_flags.define_flags(config_lib.ModelConfig, ('legacy_mode', 'precision'))
+app_flags.define_flags(config_lib.ModelConfig, _MODEL_FIELDS)
 app_flags.define_flags(config_lib.LossConfig)
 app_flags.define_flags(config_lib.TrainConfig)
 
@@ -34,7 +35,7 @@ app_flags.define_flags(config_lib.TrainConfig)
 def experiment_from_flags() -> config_lib.ExperimentConfig:
   """The one place where train.py's flags become a config."""
   data = app_flags.section_from_flags(config_lib.DataConfig, _DATA_FIELDS, seed=FLAGS.seed)
-  model = app_flags.section_from_flags(config_lib.ModelConfig, ('legacy_mode', 'precision'))
+  model = app_flags.section_from_flags(config_lib.ModelConfig, _MODEL_FIELDS)
   loss = app_flags.section_from_flags(config_lib.LossConfig)
   train = app_flags.section_from_flags(config_lib.TrainConfig)
   return config_lib.ExperimentConfig(data=data, model=model, loss=loss, train=train)

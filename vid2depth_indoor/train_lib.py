@@ -4,6 +4,8 @@
 and optimizer state, step counter), `config.json` and the TensorBoard events (INTERFACES.md).
 Restarting with the same checkpoint directory resumes from the latest checkpoint with the step
 count and Adam's moments intact (vid2depth saved neither optimizer slot; see the README).
+With TrainConfig.val_list the loop also validates against ground-truth depth (validation.py),
+keeping `best/`, `val_history.csv` and `learning_curve.png` in the checkpoint directory.
 """
 
 from __future__ import annotations
@@ -236,6 +238,7 @@ def train(experiment: config_lib.ExperimentConfig, log: LogFn = print,
     TrainingError: bad configuration or data (one-line message).
     TrainingDivergedError: a loss term became NaN or Inf.
   """
+  from vid2depth_indoor import validation  # pylint: disable=import-outside-toplevel
   from vid2depth_indoor.data import reader  # pylint: disable=import-outside-toplevel
 
   t = experiment.train
@@ -252,6 +255,13 @@ def train(experiment: config_lib.ExperimentConfig, log: LogFn = print,
     raise TrainingError(f'{experiment.data.data_dir}/train.txt has fewer snippets than one batch '
                         f'of {experiment.data.batch_size}; lower --batch_size or add data')
   goal = total_steps(experiment, steps_per_epoch)
+  validation_set = None
+  if t.val_list:  # Read (and its images decoded) before the model is built: errors come fast.
+    try:
+      validation_set = validation.load_validation_set(
+          t.val_list, t.val_max_frames, experiment.data.img_height, experiment.data.img_width)
+    except validation.ValidationError as e:
+      raise TrainingError(str(e)) from e
   check_resume_config(experiment, checkpoint_dir, log)
   config_lib.save_config(experiment, checkpoint_dir)
 
@@ -287,6 +297,13 @@ def train(experiment: config_lib.ExperimentConfig, log: LogFn = print,
       f'{experiment.data.img_height}, batch {experiment.data.batch_size}, '
       f'{experiment.data.seq_length} frames, precision {experiment.model.precision}: steps '
       f'{start_step} -> {goal} ({steps_per_epoch} steps/epoch, checkpoint every {save_freq})')
+  validator = None
+  if validation_set is not None:
+    try:
+      validator = validation.Validator(model, validation_set, experiment, checkpoint_dir, writer,
+                                       step, log)
+    except validation.ValidationError as e:
+      raise TrainingError(str(e)) from e
 
   last_terms: Dict[str, float] = {}
   last_saved = manager.latest_checkpoint
@@ -326,6 +343,8 @@ def train(experiment: config_lib.ExperimentConfig, log: LogFn = print,
             f'({detail}) | ETA {_format_eta(eta)}')
         write_summaries(writer, current, values, maps, outputs, batch['image_stack'],
                         rate if math.isfinite(rate) else 0.0)
+      if validator is not None and validator.due(current, stop_at):
+        validator.validate(current)
       if current % save_freq == 0 and current < stop_at:
         last_saved = manager.save(checkpoint_number=current)
   except KeyboardInterrupt:

@@ -165,12 +165,15 @@ def image_size(path: str) -> Tuple[int, int]:
 # ----------------------------------------------------------------------------------------------
 # The snippet format (spec section 1): `<data_dir>/<folder>/<frame_id>.jpg` is a horizontal
 # strip of seq_length frames in time order; `<frame_id>_cam.txt` holds the row-major K of one
-# frame at the strip's frame size; train.txt / val.txt list `<folder> <frame_id>`.
+# frame at the strip's frame size; train.txt / val.txt list `<folder> <frame_id>`. With gen_data's
+# --rectify, `<frame_id>_rot.txt` holds, per frame of the strip, the rotation R_mi removed from it
+# (gen_data/rectify.py: X_m = R_mi X_i + t, the middle frame m's own is the identity).
 
 TRAIN_LIST_NAME = 'train.txt'
 VAL_LIST_NAME = 'val.txt'
 STRIP_SUFFIX = '.jpg'
 CAM_SUFFIX = '_cam.txt'
+ROT_SUFFIX = '_rot.txt'
 
 
 def make_strip(frames: Sequence[np.ndarray]) -> np.ndarray:
@@ -267,6 +270,45 @@ def write_snippet(data_dir: str, folder: str, frame_id: str, strip: np.ndarray,
   return jpg, cam
 
 
+def write_rotations(data_dir: str, folder: str, frame_id: str, rotations: np.ndarray) -> str:
+  """Writes `<frame_id>_rot.txt`: one line per strip frame, its 3x3 rotation row-major.
+
+  Args:
+    data_dir: output root.
+    folder: sub-folder (the sequence name).
+    frame_id: the snippet's file name stem.
+    rotations: float [S, 3, 3], R_mi of frame i = 0..S-1 in strip order (X_m = R_mi X_i + t,
+      m the middle frame; its own is the identity).
+
+  Returns:
+    The path written. Lines are nine comma-separated numbers (%.9f), as the `_cam.txt` line.
+  """
+  r = np.asarray(rotations, dtype=np.float64)
+  if r.ndim != 3 or r.shape[1:] != (3, 3):
+    raise FormatError(f'write_rotations: expected [S, 3, 3] rotations, got {r.shape}')
+  path = os.path.join(data_dir, folder, frame_id + ROT_SUFFIX)
+  with open(path, 'w') as f:
+    f.write(''.join(','.join('%.9f' % v for v in m.ravel()) + '\n' for m in r))
+  return path
+
+
+def read_rotations(path: str) -> np.ndarray:
+  """Reads `<frame_id>_rot.txt` as float64 [S, 3, 3] (write_rotations).
+
+  Raises:
+    FormatError: missing file, or a line that is not nine comma-separated numbers.
+  """
+  try:
+    with open(path) as f:
+      lines = [ln for ln in f.read().splitlines() if ln.strip()]
+  except OSError as e:
+    raise FormatError(f'{path}: cannot read rotation file ({e}); regenerate with gen_data '
+                      '--rectify') from e
+  if not lines:
+    raise FormatError(f'{path}: no rotations; regenerate with gen_data --rectify')
+  return np.stack([parse_cam_line(line, path) for line in lines])
+
+
 def write_split_list(path: str, entries: Sequence[Tuple[str, str]]) -> None:
   """Writes train.txt / val.txt atomically: one `<folder> <frame_id>` line per snippet."""
   tmp = path + '.tmp'
@@ -356,23 +398,51 @@ class TestFrame:
   pose: Optional[Tuple[float, ...]]
 
 
-def write_test_list(path: str, dataset_dir: str, frames: Sequence[TestFrame]) -> None:
-  """Writes test.txt atomically: a `# dataset_dir=` header, then one line per frame."""
-  lines = [_DATASET_DIR_PREFIX + os.path.abspath(dataset_dir)]
-  for fr in frames:
-    pose = '-' if fr.pose is None else ' '.join(repr(float(v)) for v in fr.pose)
-    lines.append(f'{fr.timestamp} {fr.rgb_path} {fr.depth_path or "-"} {pose}')
+@dataclasses.dataclass(frozen=True)
+class TestBlock:
+  """One sequence's block of test.txt: its `# dataset_dir=` line and the frames under it.
+
+  Attributes:
+    dataset_dir: absolute path of the source sequence (the block's header).
+    frames: its test frames, paths relative to dataset_dir.
+  """
+  dataset_dir: str
+  frames: Tuple[TestFrame, ...]
+
+
+def write_test_blocks(path: str, blocks: Sequence[TestBlock]) -> None:
+  """Writes test.txt atomically: per block a `# dataset_dir=` header, then one line per frame.
+
+  One block is today's single-sequence file; gen_data writes one block per sequence of a
+  comma-separated --dataset_dir (INTERFACES.md).
+  """
+  if not blocks:
+    raise FormatError(f'{path}: a test list needs at least one block')
+  lines = []
+  for block in blocks:
+    lines.append(_DATASET_DIR_PREFIX + os.path.abspath(block.dataset_dir))
+    for fr in block.frames:
+      pose = '-' if fr.pose is None else ' '.join(repr(float(v)) for v in fr.pose)
+      lines.append(f'{fr.timestamp} {fr.rgb_path} {fr.depth_path or "-"} {pose}')
   tmp = path + '.tmp'
   with open(tmp, 'w') as f:
     f.write('\n'.join(lines) + '\n')
   os.replace(tmp, path)
 
 
-def read_test_list(path: str) -> Tuple[str, List[TestFrame]]:
-  """Reads test.txt; returns (absolute dataset dir, frames).
+def write_test_list(path: str, dataset_dir: str, frames: Sequence[TestFrame]) -> None:
+  """Writes a one-block test.txt: a `# dataset_dir=` header, then one line per frame."""
+  write_test_blocks(path, [TestBlock(dataset_dir, tuple(frames))])
+
+
+def read_test_blocks(path: str) -> List[TestBlock]:
+  """Reads test.txt as its blocks (one per source sequence), in file order.
+
+  Each `# dataset_dir=<path>` line opens a block; other '#' lines and blank lines are skipped.
 
   Raises:
-    FormatError: missing header, or a line that is not `<ts> <rgb> <depth|-> <7 numbers|->`.
+    FormatError: missing file, no header on the first line, or a line that is not
+      `<ts> <rgb> <depth|-> <7 numbers|->`.
   """
   if not os.path.exists(path):
     raise FormatError(f'{path}: no test list here; run gen_data (it writes test.txt)')
@@ -380,9 +450,11 @@ def read_test_list(path: str) -> Tuple[str, List[TestFrame]]:
     lines = [ln.rstrip('\n') for ln in f]
   if not lines or not lines[0].startswith(_DATASET_DIR_PREFIX):
     raise FormatError(f'{path}: first line must be "{_DATASET_DIR_PREFIX}<path>"')
-  dataset_dir = lines[0][len(_DATASET_DIR_PREFIX):].strip()
-  frames = []
-  for number, line in enumerate(lines[1:], start=2):
+  blocks: List[Tuple[str, List[TestFrame]]] = []
+  for number, line in enumerate(lines, start=1):
+    if line.startswith(_DATASET_DIR_PREFIX):
+      blocks.append((line[len(_DATASET_DIR_PREFIX):].strip(), []))
+      continue
     if not line.strip() or line.startswith('#'):
       continue
     fields = line.split()
@@ -396,6 +468,32 @@ def read_test_list(path: str) -> Tuple[str, List[TestFrame]]:
     else:
       raise FormatError(f'{path}:{number}: expected "<timestamp> <rgb> <depth|-> '
                         f'<tx ty tz qx qy qz qw|->", got {line!r}')
-    frames.append(TestFrame(timestamp=fields[0], rgb_path=fields[1],
-                            depth_path=None if fields[2] == '-' else fields[2], pose=pose))
-  return dataset_dir, frames
+    blocks[-1][1].append(TestFrame(timestamp=fields[0], rgb_path=fields[1],
+                                   depth_path=None if fields[2] == '-' else fields[2],
+                                   pose=pose))
+  return [TestBlock(d, tuple(frames)) for d, frames in blocks]
+
+
+def read_test_list(path: str) -> Tuple[str, List[TestFrame]]:
+  """Reads test.txt; returns (absolute dataset dir, frames).
+
+  For a one-block list (one sequence) the paths stay relative to that dataset dir, as written.
+  For several blocks the dataset dir is the first block's and every frame's paths are made
+  absolute (each against its own block's dir), so a caller that joins them to the returned
+  dir (os.path.join keeps an absolute second part) still finds every file; read_test_blocks
+  gives the blocks themselves.
+
+  Raises:
+    FormatError: as read_test_blocks.
+  """
+  blocks = read_test_blocks(path)
+  if len(blocks) == 1:
+    return blocks[0].dataset_dir, list(blocks[0].frames)
+
+  def absolute(root: str, rel: Optional[str]) -> Optional[str]:
+    return None if rel is None else os.path.join(root, rel)
+
+  frames = [dataclasses.replace(fr, rgb_path=absolute(b.dataset_dir, fr.rgb_path),
+                                depth_path=absolute(b.dataset_dir, fr.depth_path))
+            for b in blocks for fr in b.frames]
+  return blocks[0].dataset_dir, frames

@@ -1,9 +1,9 @@
 """Ground truth of an RGB-D test set: frames, depth maps in metres, colour images, poses.
 
 Frames come from
-  - a gen_data test list (`load_test_frames`: `<data_dir>/test.txt`, INTERFACES.md), the usual
-    source; its header names the sequence folder, which `dataset_dir` can override when the
-    data has moved;
+  - a gen_data test list (`load_test_frames`, `load_test_blocks`: `<data_dir>/test.txt`,
+    INTERFACES.md), the usual source; one block per source sequence, each headed by its
+    sequence folder, which `dataset_dir` can override when a one-block list's data has moved;
   - a TUM association file (`frames_from_associations`: the output of TUM's associate.py,
     `rgb_ts rgb_path depth_ts depth_path` per line, paths relative to the sequence folder);
   - every frame of a sequence's depth.txt (`frames_from_depth_list`: no colour, no pose; enough
@@ -72,31 +72,62 @@ def _join(dataset_dir: str, path: Optional[str]) -> Optional[str]:
   return path if os.path.isabs(path) else os.path.join(dataset_dir, path)
 
 
-def load_test_frames(test_list: str,
-                     dataset_dir: Optional[str] = None) -> Tuple[str, List[EvalFrame]]:
-  """Frames of a gen_data test list.
+def load_test_blocks(test_list: str, dataset_dir: Optional[str] = None
+                     ) -> List[Tuple[str, List[EvalFrame]]]:
+  """The blocks of a gen_data test list: per source sequence, (its folder, its frames).
+
+  test.txt holds one block per sequence gen_data was given (INTERFACES.md); each block's paths
+  are relative to its own `# dataset_dir=` header.
 
   Args:
     test_list: `<data_dir>/test.txt`, or its folder.
-    dataset_dir: the sequence folder, overriding the list's `# dataset_dir=` header.
+    dataset_dir: the sequence folder, overriding the header; only for a one-block list.
 
   Returns:
-    (dataset_dir used, frames in list order).
+    [(absolute sequence folder, frames in list order with absolute paths)], in file order.
 
   Raises:
-    FormatError: the list is missing or malformed, or the sequence folder does not exist.
+    FormatError: the list is missing or malformed, a sequence folder does not exist, or
+      dataset_dir is given for a list of several blocks.
   """
   if os.path.isdir(test_list):
     test_list = os.path.join(test_list, data_format.TEST_LIST_NAME)
-  header_dir, lines = data_format.read_test_list(test_list)
-  root = dataset_dir or header_dir
-  if not os.path.isdir(root):
-    raise FormatError(f'{test_list}: the sequence folder {root} does not exist; pass its new '
-                      'location (evaluate.py --dataset_dir)')
-  frames = [EvalFrame(timestamp=line.timestamp, rgb_path=_join(root, line.rgb_path),
-                      depth_path=_join(root, line.depth_path), pose=line.pose)
-            for line in lines]
-  return root, frames
+  blocks = data_format.read_test_blocks(test_list)
+  if dataset_dir and len(blocks) > 1:
+    raise FormatError(f'{test_list}: --dataset_dir overrides the folder of a one-sequence test '
+                      f'list, but this one has {len(blocks)} blocks (sequences); drop '
+                      '--dataset_dir and fix each block\'s "# dataset_dir=" line instead')
+  out = []
+  for block in blocks:
+    root = dataset_dir or block.dataset_dir
+    if not os.path.isdir(root):
+      raise FormatError(f'{test_list}: the sequence folder {root} does not exist; pass its new '
+                        'location (evaluate.py --dataset_dir)' if len(blocks) == 1 else
+                        f'{test_list}: the sequence folder {root} does not exist; fix that '
+                        'block\'s "# dataset_dir=" line')
+    out.append((root, [EvalFrame(timestamp=line.timestamp, rgb_path=_join(root, line.rgb_path),
+                                 depth_path=_join(root, line.depth_path), pose=line.pose)
+                       for line in block.frames]))
+  return out
+
+
+def load_test_frames(test_list: str,
+                     dataset_dir: Optional[str] = None) -> Tuple[str, List[EvalFrame]]:
+  """Frames of a gen_data test list, every block's (load_test_blocks), in list order.
+
+  Args:
+    test_list: `<data_dir>/test.txt`, or its folder.
+    dataset_dir: the sequence folder, overriding the list's `# dataset_dir=` header (one-block
+      lists only).
+
+  Returns:
+    (the first block's sequence folder, all frames in list order, absolute paths).
+
+  Raises:
+    FormatError: as load_test_blocks.
+  """
+  blocks = load_test_blocks(test_list, dataset_dir)
+  return blocks[0][0], [frame for _, frames in blocks for frame in frames]
 
 
 def _data_lines(path: str) -> List[Tuple[int, List[str]]]:

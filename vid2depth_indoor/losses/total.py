@@ -17,6 +17,34 @@ Pairs, signs and the middle index follow vid2depth: every ordered (source i, tar
 with sign -1 when i > j (legacy: flipped again when min(i,j) >= middle). A -1 is a first-order
 inverse (the negated 6-vector) under inverse_motion='negate' (the original) or the exact
 matrix inverse under 'matrix'.
+
+monodepth2's two levers (LossConfig.min_reprojection, LossConfig.automask; both off by default,
+when this module computes exactly the above). Both work per target frame j and scale on a
+per-pixel combined error of each source i that warps into j,
+  e_i = reconstr_weight * mean_c L1_i + ssim_weight * mean_c SSIM_i        [B, h, w, 1],
+where the SSIM error map, (h-2) x (w-2) from its VALID 3x3 windows, is aligned with the L1 map
+by its window centres (SSIM pixel (y, x) is image pixel (y+1, x+1)) and padded to h x w by
+repeating its edge rows and columns (the nearest window stands in for the border pixels, which
+have none).
+  min_reprojection: each pixel takes the source with the smallest e_i among the sources that see
+    it (warp mask 1; an unseen source counts as +inf; where no source sees the pixel, the
+    smallest e_i of all, which only the SSIM term's average-pooled mask can still weight; ties
+    go to the earlier source in frame_pairs order). 'reconstr' += mean(L1_sel * mask_sel) and
+    'ssim' += mean(SSIM_sel * pooled_mask_sel) per target: vid2depth's masked means (mean over
+    all elements, masked ones counting as zeros) of the selected source, so L1 counts the pixels
+    at least one source sees. One term per target instead of one per pair; a target with one
+    source (frames 0 and S-1) gets exactly its pair's terms of the default.
+  automask: the identity error id_i (the same e_i of the UNwarped source frame i against j);
+    a pixel is left out of both means where min_i id_i < the warped error (strict '<'; the
+    selected source's e_i with min_reprojection, else per pair: id_i < e_i). SSIM uses the map
+    cropped to its window centres. monodepth2 adds 1e-5 noise to id_i because its min over
+    [identity, warped] sends ties to identity; with the strict '<' a tie keeps the pixel, which
+    (a warp no better than no motion) carries an error that no depth or motion can lower, so
+    no noise is needed and the loss stays deterministic.
+The selections are comparisons, so the gradient flows through the chosen errors only (as
+monodepth2's torch.min); no gradient is stopped. The warps, L1 and SSIM maps are the ones
+computed for the default; only the identity errors are new (once per pair in paper mode, where
+all scales share the input-resolution frames).
 """
 
 from typing import Callable, Dict, List, NamedTuple, Sequence, Tuple
@@ -33,6 +61,8 @@ from vid2depth_indoor.losses import smoothness
 from vid2depth_indoor.losses import ssim
 
 TERM_NAMES = ('reconstr', 'ssim', 'smooth', 'icp_transform', 'icp_residual')
+# A diagnostic scalar in LossOutput.terms only when LossConfig.automask (not in the total).
+AUTOMASK_SHARE = 'automask_share'
 
 
 class LossOutput(NamedTuple):
@@ -42,13 +72,18 @@ class LossOutput(NamedTuple):
     total: float32 scalar, the weighted objective (without weight decay, which the model adds
       when LossConfig.apply_weight_decay).
     terms: {name: float32 scalar} for every name in TERM_NAMES, UNweighted; a term whose weight
-      is 0 is not computed and reads 0.
+      is 0 is not computed and reads 0. With LossConfig.automask also AUTOMASK_SHARE, the share
+      of auto-masked pixels (mean over scales and targets, or pairs without min_reprojection).
     maps: diagnostic tensors for summaries, keyed '<kind>/s<scale>/<source>-<target>':
       'warped' [B, h, w, 3], 'mask' [B, h, w, 1], 'l1_error' [B, h, w, 3], 'ssim_error'
       [B, h-2, w-2, 3] (if ssim_weight > 0), 'icp_residual' [B, h_s, w_s, 3] and
       'icp_transform' [B, 6] (if icp_weight > 0); plus 'image/s<scale>/<frame>' [B, h_s, w_s, 3]
       for the area-resized frames that were computed. h x w is the scale's size in 'vid2depth'
-      mode and the input size in 'paper' mode.
+      mode and the input size in 'paper' mode. With min_reprojection,
+      'selection/s<scale>/<target>' [B, h, w, 1] (the frame index of the chosen source; targets
+      with 2 or more sources); with
+      automask, 'automask/s<scale>/<target>' (min_reprojection) or 'automask/s<scale>/<i>-<j>'
+      [B, h, w, 1]: 1 where the pixel counts, 0 where it is auto-masked.
   """
   total: tf.Tensor
   terms: Dict[str, tf.Tensor]
@@ -110,6 +145,52 @@ def _size(height, width):
 def _area_resize(images: tf.Tensor, height, width) -> tf.Tensor:
   """TF1 tf.image.resize_area (align_corners False); the inputs need no gradient."""
   return tf.raw_ops.ResizeArea(images=images, size=_size(height, width), align_corners=False)
+
+
+def _pixel_error(l1_error: tf.Tensor, ssim_error, config: config_lib.LossConfig) -> tf.Tensor:
+  """Combined per-pixel photometric error of one pair (see the module docstring).
+
+  Args:
+    l1_error: float32 [B, h, w, 3], |warped - target|.
+    ssim_error: float32 [B, h-2, w-2, 3] (VALID windows), or None when ssim_weight is 0.
+    config: the weights.
+
+  Returns:
+    float32 [B, h, w, 1]: reconstr_weight * mean_c L1 + ssim_weight * mean_c SSIM, the SSIM map
+    aligned by window centre and padded by repeating its edge (SYMMETRIC padding by 1).
+  """
+  error = config.reconstr_weight * tf.reduce_mean(l1_error, axis=-1, keepdims=True)
+  if ssim_error is not None:
+    ssim_pixel = tf.reduce_mean(ssim_error, axis=-1, keepdims=True)  # [B, h-2, w-2, 1]
+    error += config.ssim_weight * tf.pad(ssim_pixel, [[0, 0], [1, 1], [1, 1], [0, 0]],
+                                         mode='SYMMETRIC')  # [B, h, w, 1]
+  return error
+
+
+def _select_min_error(errors: Sequence[tf.Tensor], masks: Sequence[tf.Tensor]) -> tf.Tensor:
+  """Per pixel, the position (in `errors`) of the smallest error among the sources that see it.
+
+  An unseen source (mask 0) counts as +inf; where no source sees the pixel, the smallest error
+  of all is taken; ties go to the earlier source. Written as a lexicographic comparison of
+  (unseen, error), so no inf enters the arithmetic.
+
+  Args:
+    errors: K float32 [B, h, w, 1] (_pixel_error).
+    masks: K float32 [B, h, w, 1] warp masks.
+
+  Returns:
+    int32 [B, h, w, 1] in [0, K).
+  """
+  best_error, best_seen = errors[0], masks[0] > 0
+  best = tf.zeros_like(best_error, dtype=tf.int32)
+  for k in range(1, len(errors)):
+    seen = masks[k] > 0
+    better = tf.logical_or(tf.logical_and(seen, tf.logical_not(best_seen)),
+                           tf.logical_and(tf.equal(seen, best_seen), errors[k] < best_error))
+    best = tf.where(better, k, best)
+    best_error = tf.where(better, errors[k], best_error)
+    best_seen = tf.logical_or(best_seen, seen)
+  return best
 
 
 def _check_inputs(image_stack, disparities, egomotion, intrinsics, intrinsics_inv,
@@ -249,29 +330,92 @@ def compute_losses(image_stack: tf.Tensor, disparities: Sequence[Sequence[tf.Ten
       full_depths[j, s] = 1.0 / upsampled  # [B, H, W, 1]
     return full_depths[j, s]
 
+  # The automask's identity errors (unwarped source vs target), once per (pair, warp scale):
+  # in paper mode all scales share them. The frames are data: no gradient flows here.
+  identity_errors = {}
+
+  def identity_error(i: int, j: int, warp_scale: int) -> tf.Tensor:
+    if (i, j, warp_scale) not in identity_errors:
+      source, target = frame(i, warp_scale), frame(j, warp_scale)
+      identity_errors[i, j, warp_scale] = _pixel_error(
+          tf.abs(source - target), ssim.ssim_error_map(source, target) if use_ssim else None,
+          config)  # [B, h, w, 1]
+    return identity_errors[i, j, warp_scale]
+
+  def centres(x: tf.Tensor) -> tf.Tensor:
+    """[B, h, w, C] -> [B, h-2, w-2, C], the pixels at the SSIM windows' centres."""
+    return x[:, 1:-1, 1:-1, :]
+
   # One warp, L1 and SSIM per (scale, pair), as vid2depth. (Batching them along the batch axis
   # was measured slower on CPU: the per-item tensors stay in cache and the two cores overlap
   # independent items.)
+  use_levers = config.min_reprojection or config.automask
+  targets = list(dict.fromkeys(j for _, j in pairs))  # first-use order: sums as the default's
   reconstr, ssim_total, smooth = [], [], []
   icp_transform, icp_residual = [], []
+  automask_shares = []
   maps = {}
   for s in range(num_scales):
     warp_scale = 0 if paper_mode else s
+    per_pair = {}  # (i, j) -> (default terms, L1 map, mask, SSIM map, pooled mask), levers only
     for i, j in pairs:
       key = f's{s}/{i}-{j}'
       target = frame(j, warp_scale)
       warped, mask = projection.inverse_warp(
           frame(i, warp_scale), target_depth(j, s), matrices[i, j], intrinsics[:, warp_scale],
           intrinsics_inv[:, warp_scale], config.mask_edge_rule, corners(i, warp_scale))
-      terms, term_maps = photometric.reconstruction_loss(warped, target, mask)
-      reconstr.append(terms['reconstr'])
+      l1_terms, term_maps = photometric.reconstruction_loss(warped, target, mask)
+      l1_error = term_maps['error']
       maps[f'warped/{key}'] = warped
       maps[f'mask/{key}'] = mask
-      maps[f'l1_error/{key}'] = term_maps['error']
+      maps[f'l1_error/{key}'] = l1_error
+      ssim_terms, ssim_error, pooled = {}, None, None
       if use_ssim:
-        terms, term_maps = ssim.ssim_loss(warped, target, mask, config.ssim_mask_pool)
-        ssim_total.append(terms['ssim'])
-        maps[f'ssim_error/{key}'] = term_maps['error']
+        ssim_terms, term_maps = ssim.ssim_loss(warped, target, mask, config.ssim_mask_pool)
+        ssim_error, pooled = term_maps['error'], term_maps['mask']
+        maps[f'ssim_error/{key}'] = ssim_error
+      if use_levers:
+        per_pair[i, j] = ({**l1_terms, **ssim_terms}, l1_error, mask, ssim_error, pooled)
+      else:
+        reconstr.append(l1_terms['reconstr'])
+        if use_ssim:
+          ssim_total.append(ssim_terms['ssim'])
+    if not use_levers:
+      continue
+
+    # monodepth2's levers (module docstring): per target with min_reprojection, else per pair.
+    groups = ([(str(j), j, [i for i, t in pairs if t == j]) for j in targets]
+              if config.min_reprojection else [(f'{i}-{j}', j, [i]) for i, j in pairs])
+    for name, j, sources in groups:
+      entries = [per_pair[i, j] for i in sources]
+      if not config.automask and len(sources) == 1:
+        # A single source: the default's terms, bit for bit.
+        reconstr.append(entries[0][0]['reconstr'])
+        if use_ssim:
+          ssim_total.append(entries[0][0]['ssim'])
+        continue
+      errors = [_pixel_error(l1_error, ssim_error, config)
+                for _, l1_error, _, ssim_error, _ in entries]  # K x [B, h, w, 1]
+      if len(sources) > 1:
+        best = _select_min_error(errors, [mask for _, _, mask, _, _ in entries])
+        chosen = [tf.cast(tf.equal(best, k), tf.float32) for k in range(len(sources))]
+        maps[f'selection/s{s}/{name}'] = tf.cast(
+            tf.gather(tf.constant(sources, tf.int32), best), tf.float32)
+        warped_error = tf.add_n([c * e for c, e in zip(chosen, errors)])  # [B, h, w, 1]
+      else:
+        chosen, warped_error = [None], errors[0]
+      if config.automask:
+        identity = identity_error(sources[0], j, warp_scale)  # [B, h, w, 1]
+        for i in sources[1:]:
+          identity = tf.minimum(identity, identity_error(i, j, warp_scale))
+        keep = tf.cast(tf.logical_not(identity < warped_error), tf.float32)  # [B, h, w, 1]
+        maps[f'automask/s{s}/{name}'] = keep
+        automask_shares.append(1.0 - tf.reduce_mean(keep))
+        chosen = [keep if c is None else c * keep for c in chosen]
+      for c, (_, l1_error, mask, ssim_error, pooled) in zip(chosen, entries):
+        reconstr.append(tf.reduce_mean(l1_error * (mask * c)))
+        if use_ssim:
+          ssim_total.append(tf.reduce_mean(ssim_error * (pooled * centres(c))))
 
   for s in range(num_scales):
     scale_weight = 1.0 / (2 ** s)
@@ -312,6 +456,8 @@ def compute_losses(image_stack: tf.Tensor, disparities: Sequence[Sequence[tf.Ten
       'icp_transform': sum_of(icp_transform),
       'icp_residual': sum_of(icp_residual),
   }
+  if config.automask:
+    terms[AUTOMASK_SHARE] = tf.add_n(automask_shares) / len(automask_shares)
   total = config.reconstr_weight * terms['reconstr']
   if use_smooth:
     total += config.smooth_weight * terms['smooth']
