@@ -1,17 +1,30 @@
-"""scripts/demo.sh (the README's main command): structure checks that need no training.
+"""scripts/demo.sh (the README's main command) and its picture script, scripts/example_grid.py.
 
 The demo itself runs for minutes (timed by hand, see the lead's notes); here: it parses as bash,
 sets up the environment the way scripts/test.sh does before anything else, and the flagfiles it
-reads its network size from give a size the depth network accepts.
+reads its network size from give a size the depth network accepts; the example grid script on
+a tiny fake prediction set; and (slow) the whole demo at a tiny size (64x32, 3 steps, 30 frames,
+through VID2DEPTH_DEMO_FLAGS_DIR and VID2DEPTH_DEMO_FRAMES): examples.png and learning_curve.png
+written, and a rerun reusing every step.
 """
 
+import csv
+import importlib.util
+import os
 import re
 import subprocess
+import sys
 
-from tests.conftest import REPO_ROOT
+import numpy as np
+import pytest
+from PIL import Image
+
+from tests.conftest import REPO_ROOT, require_op_library
 from vid2depth_indoor import config as config_lib
+from vid2depth_indoor.evaluation import figures
 
 DEMO = REPO_ROOT / 'scripts' / 'demo.sh'
+EXAMPLE_GRID = REPO_ROOT / 'scripts' / 'example_grid.py'
 FLAGFILES = REPO_ROOT / 'vid2depth_indoor' / 'flagfiles'
 
 
@@ -44,3 +57,115 @@ def test_demo_flagfiles_give_a_valid_network_size():
   config_lib.check_image_size(height, width)
   flipped = (FLAGFILES / 'synthetic_demo_flipped.flags').read_text()
   assert '--flagfile=synthetic_demo.flags' in flipped and '--flip_images' in flipped
+
+
+def check_png(path, size=None):
+  """A PNG that decodes in full (and has `size`, when given)."""
+  assert path.is_file(), f'{path} was not written'
+  with Image.open(path) as image:
+    assert image.format == 'PNG'
+    image.load()
+    if size is not None:
+      assert image.size == tuple(size)
+
+
+def _fake_test_set(root, count, height=16, width=32):
+  """A sequence folder with `count` frames (the third without depth), its test.txt and two
+  prediction folders of float32 depth at height x width."""
+  seq = root / 'sequence'
+  (seq / 'rgb').mkdir(parents=True)
+  (seq / 'depth').mkdir()
+  rng = np.random.default_rng(0)
+  lines = [f'# dataset_dir={seq}']
+  stamps = [f'{1500000000 + i / 30:.6f}' for i in range(count)]
+  for i, stamp in enumerate(stamps):
+    Image.fromarray(rng.integers(0, 255, (48, 64, 3), dtype=np.uint8)).save(
+        seq / 'rgb' / f'{stamp}.png')
+    depth = np.tile(np.linspace(1.0, 4.0, 64, dtype=np.float32), (48, 1))
+    depth[:4] = 0.0  # a hole
+    Image.fromarray((depth * 5000).astype(np.uint16)).save(seq / 'depth' / f'{stamp}.png')
+    depth_path = '-' if i == 2 else f'depth/{stamp}.png'
+    lines.append(f'{stamp} rgb/{stamp}.png {depth_path} -')
+  test_list = root / 'test.txt'
+  test_list.write_text('\n'.join(lines) + '\n')
+  folders = []
+  for name, value in (('ours', 2.0), ('ours_elwf_median', 3.0)):
+    folder = root / name
+    folder.mkdir()
+    for stamp in stamps:
+      np.save(folder / f'{stamp}.npy', np.full((height, width), value, np.float32))
+    folders.append(folder)
+  return test_list, folders
+
+
+def test_example_grid_script_draws_the_grid(tmp_path):
+  pytest.importorskip('matplotlib')
+  test_list, (ours, median) = _fake_test_set(tmp_path, 7)
+  out = tmp_path / 'examples.png'
+  result = subprocess.run(
+      [sys.executable, str(EXAMPLE_GRID), f'--test_list={test_list}', f'--output={out}',
+       '--num_examples=4', '--dataset=synthetic',
+       f'--predictions=Ours={ours},Ours + ELWF + median 17={median}'],
+      capture_output=True, text=True, timeout=120)
+  assert result.returncode == 0, result.stderr
+  # 4 rows (of the 6 frames with depth) x input | ground truth | the two sets, at 32x16.
+  check_png(out, figures.grid_layout(4, 4, 16, 32)[2:])
+  assert '4 test frames' in result.stdout and '2 prediction sets' in result.stdout
+
+
+def test_example_grid_script_without_matplotlib_draws_nothing(tmp_path, monkeypatch, capsys):
+  monkeypatch.setattr(sys, 'path', list(sys.path))  # The script puts the repository first.
+  spec = importlib.util.spec_from_file_location('example_grid_under_test', EXAMPLE_GRID)
+  example_grid = importlib.util.module_from_spec(spec)
+  spec.loader.exec_module(example_grid)
+  monkeypatch.setattr(figures, 'have_matplotlib', lambda: False)
+  out = tmp_path / 'examples.png'
+  status = example_grid.main([f'--test_list={tmp_path}/test.txt', f'--output={out}',
+                              f'--predictions=Ours={tmp_path}'])
+  assert status == example_grid.NO_MATPLOTLIB_STATUS and not out.exists()
+  assert 'not drawn' in capsys.readouterr().err
+
+
+def _tiny_flagfiles(folder):
+  """The demo's two flagfiles, shrunk to 64x32, batch 2, 3 steps (the rest as shipped)."""
+  folder.mkdir()
+  tiny = {'img_height': '32', 'img_width': '64', 'batch_size': '2', 'train_steps': '3',
+          'summary_freq': '1', 'save_freq': '3', 'recalibrate_bn_steps': '2'}
+  for name in ('synthetic_demo.flags', 'synthetic_demo_flipped.flags'):
+    text = (FLAGFILES / name).read_text()
+    for flag, value in tiny.items():
+      text = re.sub(rf'^--{flag}=.*$', f'--{flag}={value}', text, flags=re.M)
+    (folder / name).write_text(text)
+
+
+@pytest.mark.slow  # Two tiny trainings, exports and three ELWF runs: about 3 minutes on 2 cores.
+def test_tiny_demo_writes_the_pictures_and_a_rerun_reuses_everything(tmp_path):
+  pytest.importorskip('matplotlib')
+  require_op_library('filters')  # The median filter of Ours + ELWF + median.
+  _tiny_flagfiles(tmp_path / 'flags')
+  env = dict(os.environ, VID2DEPTH_DEMO_FLAGS_DIR=str(tmp_path / 'flags'),
+             VID2DEPTH_DEMO_FRAMES='30')
+  work = tmp_path / 'work'
+
+  def demo():
+    result = subprocess.run(['bash', str(DEMO), str(work)], capture_output=True, text=True,
+                            env=env, timeout=900)
+    assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
+    return result.stdout
+
+  first = demo()
+  check_png(work / 'examples.png')
+  check_png(work / 'learning_curve.png')
+  assert f'{work}/examples.png' in first and f'{work}/learning_curve.png' in first
+  for member in ('unflipped', 'flipped'):
+    with open(work / 'checkpoints' / member / 'val_history.csv') as f:
+      steps = [int(row['step']) for row in csv.DictReader(f)]
+    assert steps == [1, 2, 3]  # val_freq = ceil(3 / 8) = 1: every step of the 3
+  # A rerun redoes nothing but the evaluation and the pictures.
+  second = demo()
+  assert 'reusing the trained unflipped model' in second
+  assert 'reusing the trained flipped model' in second
+  assert 'training' not in second.replace('reusing the trained', '')
+  assert 'predicting' not in second and 'exporting' not in second
+  check_png(work / 'examples.png')
+  check_png(work / 'learning_curve.png')
