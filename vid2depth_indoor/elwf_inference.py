@@ -21,6 +21,11 @@ value = depth x --depth_scale, where the depth is first scaled by median(ground 
 median(prediction) for test.txt frames that list a depth PNG (--png_scaling=gt_median; monocular
 depth has no metric scale), clipped to 0..65535 (the count of clipped pixels is reported).
 
+--tflite_path (with --tflite_quantization, --representative_data as export.py's) also writes the
+pipeline as ONE TensorFlow Lite file with the same `depth` signature at batch 1, in stock TFLite
+ops: --filter=max or --filter=none only (the median is the project's native op, which TFLite
+lacks: refused with a one-line error; median-filter the .tflite's disparity on the host).
+
 --export_dir also (or, without --input, only) writes the whole pipeline as ONE SavedModel with
 the `depth` signature. With --filter=median it contains the project's MedianFilter2D op: load
 it with vid2depth_indoor.export_lib.load_saved_model, or run
@@ -56,7 +61,15 @@ flags.DEFINE_list('model_dirs', None, 'SavedModels (export.py): <unflipped>,<fli
 flags.DEFINE_string('input', '', 'A folder of images, a video file, or a gen_data test.txt.')
 flags.DEFINE_string('output_dir', '', 'Where the prediction set goes (needed with --input).')
 flags.DEFINE_string('export_dir', '', 'Also write the pipeline as one SavedModel here.')
-flags.DEFINE_bool('overwrite', False, 'Replace an existing SavedModel at --export_dir.')
+flags.DEFINE_bool('overwrite', False, 'Replace an existing SavedModel at --export_dir and an '
+                  'existing --tflite_path.')
+flags.DEFINE_string('tflite_path', '', 'Also write the pipeline as ONE TensorFlow Lite file here '
+                    '(--filter=max or none; settings in <file>.json).')
+flags.DEFINE_enum('tflite_quantization', 'none', ['none', 'float16', 'dynamic_range', 'int8'],
+                  'Quantisation of --tflite_path (int8 needs --representative_data).')
+flags.DEFINE_string('representative_data', '', 'int8 calibration frames: a folder of images or a '
+                    'gen_data test.txt.')
+flags.DEFINE_integer('representative_frames', 100, 'At most this many calibration frames.')
 flags.DEFINE_integer('max_frames', 0, 'Stop after this many frames (0: all).')
 flags.DEFINE_float('depth_scale', config_lib.field_default(config_lib.EvalConfig, 'depth_scale'),
                    'Depth PNG value per depth unit (metres after gt_median scaling): TUM 5000. '
@@ -210,8 +223,9 @@ def main(argv):
     options = ensemble_from_flags()
   except config_lib.ConfigError as e:
     app_flags.fail(str(e))
-  if not FLAGS.input and not FLAGS.export_dir:
-    app_flags.fail('nothing to do: give --input (with --output_dir) and/or --export_dir')
+  if not FLAGS.input and not FLAGS.export_dir and not FLAGS.tflite_path:
+    app_flags.fail('nothing to do: give --input (with --output_dir), --export_dir and/or '
+                   '--tflite_path')
   if FLAGS.input and not FLAGS.output_dir:
     app_flags.fail('--input needs --output_dir (where the predictions go)')
   for model_dir in FLAGS.model_dirs:
@@ -226,9 +240,18 @@ def main(argv):
       total, frames = open_input(FLAGS.input)  # Before TensorFlow: bad input fails fast.
     except InputError as e:
       app_flags.fail(str(e))
+  if FLAGS.tflite_path:
+    from vid2depth_indoor import tflite_export  # pylint: disable=import-outside-toplevel
+    try:
+      tflite_export.check_pipeline_filter(options)
+      tflite_export.check_options(FLAGS.tflite_path, FLAGS.tflite_quantization,
+                                  FLAGS.representative_data, overwrite=FLAGS.overwrite)
+    except tflite_export.TFLiteExportError as e:
+      app_flags.fail(str(e))
   # TensorFlow is imported only once the flags are known to be good: --help stays fast.
   import tensorflow as tf  # pylint: disable=import-outside-toplevel
   from vid2depth_indoor import ensemble  # pylint: disable=import-outside-toplevel
+  from vid2depth_indoor import tflite_export  # pylint: disable=import-outside-toplevel,reimported
   from vid2depth_indoor import export_lib  # pylint: disable=import-outside-toplevel
   from vid2depth_indoor.ops import OpLibraryError  # pylint: disable=import-outside-toplevel
   try:
@@ -248,6 +271,14 @@ def main(argv):
       print(f'wrote pipeline SavedModel {FLAGS.export_dir}'
             + (' (contains MedianFilter2D: load the filters library first, see '
                'export_lib.load_saved_model)' if options.filter == 'median' else ''))
+    if FLAGS.tflite_path:
+      settings = tflite_export.export_pipeline(
+          members, options, FLAGS.tflite_path, FLAGS.tflite_quantization,
+          FLAGS.representative_data, overwrite=FLAGS.overwrite,
+          max_frames=FLAGS.representative_frames)
+      print(f'wrote pipeline TensorFlow Lite model {FLAGS.tflite_path} '
+            f'({FLAGS.tflite_quantization}, {settings["size_bytes"] / 2**20:.1f} MiB; settings '
+            f'in {tflite_export.settings_path(FLAGS.tflite_path)})')
     if not FLAGS.input:
       return
     height, width = members[0].height, members[0].width
@@ -279,7 +310,7 @@ def main(argv):
             f'{stats["frames"] / elapsed:.1f} frames/s overall, '
             f'{stats["frames"] / max(compute, 1e-9):.1f} frames/s model', flush=True)
   except (ensemble.EnsembleError, export_lib.ExportError, InputError, OpLibraryError,
-          config_lib.ConfigError) as e:
+          config_lib.ConfigError, tflite_export.TFLiteExportError) as e:
     app_flags.fail(str(e))
   except tf.errors.InvalidArgumentError as e:
     app_flags.fail(e.message.strip().splitlines()[0])

@@ -15,6 +15,18 @@ An export option not given on the command line comes from the checkpoint's confi
 trained run says inference; an imported vid2depth checkpoint records batch_stats); the program
 prints what it used. --precision=bfloat16 runs the convolutions in bfloat16 (about twice as fast
 on CPUs with AMX; scripts/bench_inference.py measures speed and the depth difference).
+
+TensorFlow Lite (tflite_export.py), with or without --export_dir:
+
+  python vid2depth_indoor/export.py --checkpoint_dir=C --tflite_path=depth.tflite \
+      [--tflite_quantization=none|float16|dynamic_range|int8] \
+      [--representative_data=<image folder | gen_data test.txt>] [--overwrite]
+
+writes the `depth` signature alone as a .tflite (input `image` uint8 [1, H, W, 3]; outputs
+`depth`, `disparity` float32 [1, H, W, 1], for every quantisation) and `<file>.json` beside it
+with the settings that made it. int8 is calibrated on up to --representative_frames frames of
+--representative_data. --precision=bfloat16 with --tflite_path is refused (no bfloat16 in
+TensorFlow Lite); --overwrite also covers the .tflite.
 """
 
 import os
@@ -37,13 +49,25 @@ _EXPORT_FIELDS = ('batch_norm', 'fold_batch_norm', 'jit_compile')
 flags.DEFINE_string('checkpoint_dir', None, 'Checkpoint directory written by train.py (or by '
                     'import_vid2depth.py); its latest checkpoint is exported.')
 flags.DEFINE_string('export_dir', None, 'Folder for the SavedModel (must be absent or empty).')
-flags.DEFINE_bool('overwrite', False, 'Replace an existing SavedModel at --export_dir.')
+flags.DEFINE_bool('overwrite', False, 'Replace an existing SavedModel at --export_dir and an '
+                  'existing --tflite_path.')
+flags.DEFINE_string('tflite_path', None, 'Also (or, without --export_dir, only) write the depth '
+                    'signature as a TensorFlow Lite file here (e.g. depth.tflite), with its '
+                    'settings in <file>.json.')
+flags.DEFINE_enum('tflite_quantization', 'none', ['none', 'float16', 'dynamic_range', 'int8'],
+                  'Quantisation of --tflite_path: none (float32), float16 (weights), '
+                  'dynamic_range (int8 weights), int8 (full integer, needs '
+                  '--representative_data).')
+flags.DEFINE_string('representative_data', '', 'int8 calibration frames: a folder of images or a '
+                    'gen_data test.txt (resized with format.resize_image).')
+flags.DEFINE_integer('representative_frames', 100, 'At most this many calibration frames, '
+                     'evenly spread over --representative_data.')
 app_flags.define_flags(config_lib.ExportConfig, _EXPORT_FIELDS)
 # ExportConfig.precision has its own choices (ModelConfig's precision flag is mixed_bfloat16).
 flags.DEFINE_enum('precision', config_lib.field_default(config_lib.ExportConfig, 'precision'),
                   config_lib.EXPORT_PRECISIONS,
                   config_lib.field_doc(config_lib.ExportConfig, 'precision'))
-flags.mark_flags_as_required(['checkpoint_dir', 'export_dir'])
+flags.mark_flags_as_required(['checkpoint_dir'])
 
 
 def explicit_export_options() -> dict:
@@ -55,26 +79,64 @@ def explicit_export_options() -> dict:
 def main(argv):
   logging.set_verbosity(logging.WARNING)  # TensorFlow's INFO lines would bury the summary.
   app_flags.reject_extra_arguments(argv)
+  if not FLAGS.export_dir and not FLAGS.tflite_path:
+    app_flags.fail('nothing to do: give --export_dir (a SavedModel) and/or --tflite_path '
+                   '(a TensorFlow Lite file)')
   if not os.path.isdir(FLAGS.checkpoint_dir):
     app_flags.fail(f'--checkpoint_dir={FLAGS.checkpoint_dir}: no such directory')
   try:
-    config_lib.load_config(FLAGS.checkpoint_dir)  # Before TensorFlow: a wrong folder fails fast.
+    experiment = config_lib.load_config(FLAGS.checkpoint_dir)  # Before TensorFlow: fails fast.
   except config_lib.ConfigError as e:
     app_flags.fail(str(e))
+  if FLAGS.tflite_path:
+    precision = FLAGS.precision if FLAGS['precision'].present else experiment.export.precision
+    tflite_checks = dict(tflite_path=FLAGS.tflite_path, quantization=FLAGS.tflite_quantization,
+                         representative_data=FLAGS.representative_data, precision=precision,
+                         overwrite=FLAGS.overwrite)
+    # Refusals (bfloat16, int8 without calibration data, an existing file) before the
+    # checkpoint is loaded.
+    from vid2depth_indoor import tflite_export  # pylint: disable=import-outside-toplevel
+    try:
+      tflite_export.check_options(**tflite_checks)
+    except tflite_export.TFLiteExportError as e:
+      app_flags.fail(str(e))
+  elif FLAGS['tflite_quantization'].present or FLAGS.representative_data:
+    app_flags.fail('--tflite_quantization and --representative_data need --tflite_path')
   # TensorFlow is imported only once the flags are known to be good: --help stays fast.
   from vid2depth_indoor import export_lib  # pylint: disable=import-outside-toplevel
+  from vid2depth_indoor import tflite_export  # pylint: disable=import-outside-toplevel
   try:
-    export_dir = export_lib.export_checkpoint(FLAGS.checkpoint_dir, FLAGS.export_dir,
-                                              overwrite=FLAGS.overwrite,
-                                              **explicit_export_options())
-    signatures = export_lib.describe_signatures(export_dir)
-  except (export_lib.ExportError, config_lib.ConfigError) as e:
+    if FLAGS.export_dir:
+      export_lib.prepare_export_dir(FLAGS.export_dir, FLAGS.overwrite)
+    model, experiment, export, path = export_lib.load_checkpoint(
+        FLAGS.checkpoint_dir, **explicit_export_options())
+    print(f'exporting {path} ({experiment.data.img_width}x{experiment.data.img_height}, '
+          f'seq_length {experiment.data.seq_length}) with batch_norm={export.batch_norm}, '
+          f'precision={export.precision}, fold_batch_norm={export.fold_batch_norm}, '
+          f'jit_compile={export.jit_compile}')
+    if FLAGS.export_dir:
+      export_dir = export_lib.export_saved_model(model, experiment, FLAGS.export_dir,
+                                                 export=export, overwrite=FLAGS.overwrite)
+      signatures = export_lib.describe_signatures(export_dir)
+      for name in sorted(signatures):
+        inputs = ', '.join(f'{k} {d}{list(s)}'
+                           for k, (d, s) in signatures[name]['inputs'].items())
+        outputs = ', '.join(f'{k} {d}{list(s)}'
+                            for k, (d, s) in signatures[name]['outputs'].items())
+        print(f'  signature {name}: {inputs} -> {outputs}')
+      print(f'wrote SavedModel {export_dir}')
+    if FLAGS.tflite_path:
+      settings = tflite_export.export_model(
+          model, experiment, export, FLAGS.tflite_path, FLAGS.tflite_quantization,
+          FLAGS.representative_data, overwrite=FLAGS.overwrite, checkpoint=path,
+          max_frames=FLAGS.representative_frames)
+      for line in tflite_export.describe(FLAGS.tflite_path):
+        print(line)
+      print(f'wrote TensorFlow Lite model {FLAGS.tflite_path} ({FLAGS.tflite_quantization}, '
+            f'{settings["size_bytes"] / 2**20:.1f} MiB; settings in '
+            f'{tflite_export.settings_path(FLAGS.tflite_path)})')
+  except (export_lib.ExportError, config_lib.ConfigError, tflite_export.TFLiteExportError) as e:
     app_flags.fail(str(e))
-  for name in sorted(signatures):
-    inputs = ', '.join(f'{k} {d}{list(s)}' for k, (d, s) in signatures[name]['inputs'].items())
-    outputs = ', '.join(f'{k} {d}{list(s)}' for k, (d, s) in signatures[name]['outputs'].items())
-    print(f'  signature {name}: {inputs} -> {outputs}')
-  print(f'wrote SavedModel {export_dir}')
 
 
 def run():

@@ -372,6 +372,22 @@ def build_signatures(model, experiment: config_lib.ExperimentConfig,
           EGOMOTION_SIGNATURE: egomotion.get_concrete_function()}
 
 
+def depth_function(model, export: config_lib.ExportConfig) -> Callable[[tf.Tensor], dict]:
+  """The frozen depth network alone: uint8 image [B, H, W, 3] -> {'depth', 'disparity'}.
+
+  The core of build_signatures' `depth` (same frozen blocks, no size check, no XLA), for
+  callers that trace their own fixed-shape function around it (tflite_export.py).
+  """
+  dtype = tf.bfloat16 if export.precision == 'bfloat16' else tf.float32
+  depth_net = _FrozenNetwork(model.depth_net, export.batch_norm, export.fold_batch_norm, dtype)
+
+  def depth_core(image):
+    disparity = tf.cast(depth_net(to_unit_float(image))[0], tf.float32)
+    return {'depth': 1.0 / disparity, 'disparity': disparity}
+
+  return depth_core
+
+
 def check_export_options(export: config_lib.ExportConfig) -> None:
   """Refuses bfloat16 with batch statistics.
 
@@ -385,6 +401,11 @@ def check_export_options(export: config_lib.ExportConfig) -> None:
     raise ExportError('precision=bfloat16 with batch_norm=batch_stats is refused: its depth '
                       'differs from float32 by more than 1% (batch statistics of bfloat16 '
                       'values); use --precision=float32 with --batch_norm=batch_stats')
+
+
+def prepare_export_dir(export_dir: str, overwrite: bool) -> None:
+  """Raises ExportError unless export_dir is absent, empty, or (with overwrite) a SavedModel."""
+  _prepare_export_dir(export_dir, overwrite)
 
 
 def _prepare_export_dir(export_dir: str, overwrite: bool) -> None:
@@ -486,24 +507,37 @@ def export_checkpoint(checkpoint_dir: str, export_dir: str,
   Raises:
     ExportError: no usable checkpoint, bad options, or an unusable export_dir.
   """
-  from vid2depth_indoor import train_lib  # pylint: disable=import-outside-toplevel
   _prepare_export_dir(export_dir, overwrite)
-  try:
-    model, experiment, path = train_lib.load_trained_model(checkpoint_dir)
-  except train_lib.TrainingError as e:
-    raise ExportError(str(e)) from e
-  changes = {k: v for k, v in dict(batch_norm=batch_norm, precision=precision,
-                                   fold_batch_norm=fold_batch_norm,
-                                   jit_compile=jit_compile).items() if v is not None}
-  try:
-    export = config_lib.replace(experiment.export, **changes)
-  except config_lib.ConfigError as e:
-    raise ExportError(str(e)) from e
+  model, experiment, export, path = load_checkpoint(
+      checkpoint_dir, batch_norm=batch_norm, precision=precision,
+      fold_batch_norm=fold_batch_norm, jit_compile=jit_compile)
   log(f'exporting {path} ({experiment.data.img_width}x{experiment.data.img_height}, '
       f'seq_length {experiment.data.seq_length}) with batch_norm={export.batch_norm}, '
       f'precision={export.precision}, fold_batch_norm={export.fold_batch_norm}, '
       f'jit_compile={export.jit_compile}')
   return export_saved_model(model, experiment, export_dir, export=export, overwrite=overwrite)
+
+
+def load_checkpoint(checkpoint_dir: str, **options) -> tuple:
+  """(model, experiment, export options, checkpoint path) of a checkpoint directory.
+
+  Options left as None (batch_norm, precision, fold_batch_norm, jit_compile) come from the
+  checkpoint's config.json `export` section.
+
+  Raises:
+    ExportError: no usable checkpoint or bad options.
+  """
+  from vid2depth_indoor import train_lib  # pylint: disable=import-outside-toplevel
+  try:
+    model, experiment, path = train_lib.load_trained_model(checkpoint_dir)
+  except train_lib.TrainingError as e:
+    raise ExportError(str(e)) from e
+  changes = {k: v for k, v in options.items() if v is not None}
+  try:
+    export = config_lib.replace(experiment.export, **changes)
+  except config_lib.ConfigError as e:
+    raise ExportError(str(e)) from e
+  return model, experiment, export, path
 
 
 # ----------------------------------------------------------------------------------------------

@@ -4,6 +4,8 @@
       --model_dirs=<unflipped>[,<flipped>] [--filter=median --filter_size=35] \
       [--output_video=side_by_side.mp4] [--arrays_dir=<folder>] [--batch_size=4]
   python vid2depth_indoor/stream.py --input=0 --pipeline_dir=<elwf_inference.py --export_dir>
+  python vid2depth_indoor/stream.py --input=0 --tflite_path=<export.py or elwf_inference.py
+      --tflite_path> [--threads=4]
 
 The pipeline is one model (one --model_dirs entry), ELWF (several), with or without a filter
 (ensemble.py options), or an exported pipeline SavedModel (--pipeline_dir). Either way it is ONE
@@ -19,6 +21,10 @@ Outputs: --output_video, a video of (2 W) x H frames at model resolution (input 
 colour-mapped over its 95th percentile, --colormap); --arrays_dir, `<frame index %06d>.npy`
 float32 depth [H, W]. The program prints frames/s (overall and sustained after the first
 batch), the model's time per batch, and the latency from capture to written output.
+
+With --tflite_path the model is a TensorFlow Lite file run by tflite_runner.py's interpreter
+(num_threads = --threads, XNNPACK its default delegate for float models); it takes one frame
+per call, so a batch runs frame by frame; everything else is as above.
 """
 
 import os
@@ -53,6 +59,10 @@ flags.DEFINE_string('input', '', 'A video file, or a camera index (e.g. 0).')
 flags.DEFINE_list('model_dirs', [], 'SavedModels (export.py): one model, or ELWF members.')
 flags.DEFINE_string('pipeline_dir', '', 'An exported pipeline SavedModel '
                     '(elwf_inference.py --export_dir) instead of --model_dirs.')
+flags.DEFINE_string('tflite_path', '', 'A TensorFlow Lite model (export.py or elwf_inference.py '
+                    '--tflite_path) instead of --model_dirs, run with the TFLite interpreter.')
+flags.DEFINE_integer('threads', 0, 'Threads of the TFLite interpreter (--tflite_path; 0: one '
+                     'per core).')
 flags.DEFINE_string('output_video', '', 'Side-by-side video to write (.mp4 or .avi).')
 flags.DEFINE_string('arrays_dir', '', 'Write each frame\'s float32 depth [H, W] here as .npy.')
 flags.DEFINE_integer('max_frames', 0, 'Stop after this many frames (0: until the stream ends; '
@@ -215,9 +225,19 @@ def next_batch(frames: 'queue.Queue', batch_size: int, wait_for_full: bool):
 
 
 def build_pipeline(options: config_lib.EnsembleConfig):
-  """(pipeline callable uint8 [B, H, W, 3] -> {'depth', 'disparity'}, H, W, description)."""
+  """(pipeline: uint8 numpy [B, H, W, 3] -> numpy {'depth', 'disparity'}, H, W, description)."""
+  if FLAGS.tflite_path:
+    from vid2depth_indoor import tflite_runner  # pylint: disable=import-outside-toplevel
+    model = tflite_runner.TFLiteDepthModel(FLAGS.tflite_path, num_threads=FLAGS.threads)
+    return (model.depth, model.height, model.width,
+            f'TensorFlow Lite {FLAGS.tflite_path} ({model.num_threads} threads)')
+  import tensorflow as tf  # pylint: disable=import-outside-toplevel
   from vid2depth_indoor import ensemble  # pylint: disable=import-outside-toplevel
   from vid2depth_indoor import export_lib  # pylint: disable=import-outside-toplevel
+
+  def numpy_outputs(fn):
+    return lambda image: {k: v.numpy() for k, v in fn(tf.constant(image)).items()}
+
   if FLAGS.pipeline_dir:
     loaded = export_lib.load(FLAGS.pipeline_dir)
     signature = loaded.signature(export_lib.DEPTH_SIGNATURE)
@@ -225,9 +245,10 @@ def build_pipeline(options: config_lib.EnsembleConfig):
     what = (f'pipeline {FLAGS.pipeline_dir} ({description["ensemble"]["combine"]}, filter '
             f'{description["ensemble"]["filter"]})' if description else
             f'model {FLAGS.pipeline_dir}')
-    return (lambda image: signature(image=image)), loaded.height, loaded.width, what
+    return (numpy_outputs(lambda image: signature(image=image)), loaded.height, loaded.width,
+            what)
   members = ensemble.load_members(FLAGS.model_dirs)
-  pipeline = ensemble.make_pipeline(members, options)
+  pipeline = numpy_outputs(ensemble.make_pipeline(members, options))
   kind = 'one model' if len(members) == 1 and options.combine == 'mean' else (
       'post-processing' if options.combine == 'pp' else 'ELWF')
   what = (f'{kind}: {ensemble.describe_members(members)}, filter {options.filter}'
@@ -270,9 +291,13 @@ def main(argv):
     app_flags.fail(str(e))
   if not FLAGS.input:
     app_flags.fail('no --input given (a video file or a camera index)')
-  if bool(FLAGS.model_dirs) == bool(FLAGS.pipeline_dir):
-    app_flags.fail('give either --model_dirs (SavedModels) or --pipeline_dir (an exported '
-                   'pipeline)')
+  if bool(FLAGS.model_dirs) + bool(FLAGS.pipeline_dir) + bool(FLAGS.tflite_path) != 1:
+    app_flags.fail('give one of --model_dirs (SavedModels), --pipeline_dir (an exported '
+                   'pipeline) or --tflite_path (a TensorFlow Lite model)')
+  if FLAGS.threads < 0:
+    app_flags.fail(f'--threads={FLAGS.threads} must be >= 0 (0: one per core)')
+  if FLAGS.tflite_path and not os.path.isfile(FLAGS.tflite_path):
+    app_flags.fail(f'--tflite_path={FLAGS.tflite_path}: no such file')
   if not 1 <= options.batch_size <= MAX_BATCH:
     app_flags.fail(f'--batch_size={options.batch_size} must lie in 1..{MAX_BATCH}')
   if not FLAGS.input.isdigit() and not os.path.isfile(FLAGS.input):
@@ -287,6 +312,7 @@ def main(argv):
   import tensorflow as tf  # pylint: disable=import-outside-toplevel
   from vid2depth_indoor import ensemble  # pylint: disable=import-outside-toplevel
   from vid2depth_indoor import export_lib  # pylint: disable=import-outside-toplevel
+  from vid2depth_indoor import tflite_runner  # pylint: disable=import-outside-toplevel
   from vid2depth_indoor.ops import OpLibraryError  # pylint: disable=import-outside-toplevel
 
   stats = Stats()
@@ -310,7 +336,7 @@ def main(argv):
           f'up to {options.batch_size}', flush=True)
     # Trace and warm up before the clock starts (the first call builds the graph).
     tic = time.perf_counter()
-    pipeline(tf.zeros([options.batch_size, height, width, 3], tf.uint8))
+    pipeline(np.zeros([options.batch_size, height, width, 3], np.uint8))
     print(f'pipeline ready in {time.perf_counter() - tic:.1f} s', flush=True)
     # A file is read ahead (throughput); a camera keeps at most one batch waiting, since every
     # frame queued beyond that only adds latency (older ones are dropped instead).
@@ -329,8 +355,8 @@ def main(argv):
       tic = time.perf_counter()
       for item in batch:
         item.started = tic
-      out = pipeline(tf.constant(np.stack([item.image for item in batch])))
-      depth, disparity = out['depth'].numpy()[..., 0], out['disparity'].numpy()[..., 0]
+      out = pipeline(np.stack([item.image for item in batch]))
+      depth, disparity = out['depth'][..., 0], out['disparity'][..., 0]
       stats.compute.append(time.perf_counter() - tic)
       stats.batches += 1
       writer.batches.put((batch, depth, disparity))
@@ -345,7 +371,7 @@ def main(argv):
   except KeyboardInterrupt:
     print('interrupted; finishing the frames in flight')
   except (StreamError, ensemble.EnsembleError, export_lib.ExportError, OpLibraryError,
-          config_lib.ConfigError) as e:
+          config_lib.ConfigError, tflite_runner.TFLiteError) as e:
     app_flags.fail(str(e))
   except tf.errors.InvalidArgumentError as e:
     app_flags.fail(e.message.strip().splitlines()[0])
