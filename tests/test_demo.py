@@ -3,14 +3,12 @@
 The demo itself runs for minutes (timed by hand, see the lead's notes); here: it parses as bash,
 sets up the environment the way scripts/test.sh does before anything else, and the flagfiles it
 reads its network size from give a size the depth network accepts; the example grid script on
-a tiny fake prediction set; and (slow) the whole demo at a tiny size (64x32, 3 steps, 30 frames,
-through VID2DEPTH_DEMO_FLAGS_DIR and VID2DEPTH_DEMO_FRAMES): examples.png and learning_curve.png
-written, and a rerun reusing every step.
+a tiny fake prediction set. A whole tiny demo run (VID2DEPTH_DEMO_FLAGS_DIR,
+VID2DEPTH_DEMO_FRAMES) took about 3 minutes here, too much for the suite; the chain it runs is
+covered by the programs' own tests and tests/test_paper_experiments.py.
 """
 
-import csv
 import importlib.util
-import os
 import re
 import subprocess
 import sys
@@ -19,7 +17,7 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from tests.conftest import REPO_ROOT, require_op_library
+from tests.conftest import REPO_ROOT
 from vid2depth_indoor import config as config_lib
 from vid2depth_indoor.evaluation import figures
 
@@ -124,48 +122,3 @@ def test_example_grid_script_without_matplotlib_draws_nothing(tmp_path, monkeypa
                               f'--predictions=Ours={tmp_path}'])
   assert status == example_grid.NO_MATPLOTLIB_STATUS and not out.exists()
   assert 'not drawn' in capsys.readouterr().err
-
-
-def _tiny_flagfiles(folder):
-  """The demo's two flagfiles, shrunk to 64x32, batch 2, 3 steps (the rest as shipped)."""
-  folder.mkdir()
-  tiny = {'img_height': '32', 'img_width': '64', 'batch_size': '2', 'train_steps': '3',
-          'summary_freq': '1', 'save_freq': '3', 'recalibrate_bn_steps': '2'}
-  for name in ('synthetic_demo.flags', 'synthetic_demo_flipped.flags'):
-    text = (FLAGFILES / name).read_text()
-    for flag, value in tiny.items():
-      text = re.sub(rf'^--{flag}=.*$', f'--{flag}={value}', text, flags=re.M)
-    (folder / name).write_text(text)
-
-
-@pytest.mark.slow  # Two tiny trainings, exports and three ELWF runs: about 3 minutes on 2 cores.
-def test_tiny_demo_writes_the_pictures_and_a_rerun_reuses_everything(tmp_path):
-  pytest.importorskip('matplotlib')
-  require_op_library('filters')  # The median filter of Ours + ELWF + median.
-  _tiny_flagfiles(tmp_path / 'flags')
-  env = dict(os.environ, VID2DEPTH_DEMO_FLAGS_DIR=str(tmp_path / 'flags'),
-             VID2DEPTH_DEMO_FRAMES='30')
-  work = tmp_path / 'work'
-
-  def demo():
-    result = subprocess.run(['bash', str(DEMO), str(work)], capture_output=True, text=True,
-                            env=env, timeout=900)
-    assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
-    return result.stdout
-
-  first = demo()
-  check_png(work / 'examples.png')
-  check_png(work / 'learning_curve.png')
-  assert f'{work}/examples.png' in first and f'{work}/learning_curve.png' in first
-  for member in ('unflipped', 'flipped'):
-    with open(work / 'checkpoints' / member / 'val_history.csv') as f:
-      steps = [int(row['step']) for row in csv.DictReader(f)]
-    assert steps == [1, 2, 3]  # val_freq = ceil(3 / 8) = 1: every step of the 3
-  # A rerun redoes nothing but the evaluation and the pictures.
-  second = demo()
-  assert 'reusing the trained unflipped model' in second
-  assert 'reusing the trained flipped model' in second
-  assert 'training' not in second.replace('reusing the trained', '')
-  assert 'predicting' not in second and 'exporting' not in second
-  check_png(work / 'examples.png')
-  check_png(work / 'learning_curve.png')

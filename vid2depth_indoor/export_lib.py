@@ -41,6 +41,7 @@ import tensorflow as tf
 from google.protobuf import message
 
 from vid2depth_indoor import config as config_lib
+from vid2depth_indoor import tflite_runner
 
 DEPTH_SIGNATURE = 'depth'
 EGOMOTION_SIGNATURE = 'egomotion'
@@ -112,17 +113,9 @@ def check_image_array(image: Any, height: int, width: int, channels: int,
     ExportError: wrong dtype, rank or size.
   """
   array = image.numpy() if isinstance(image, tf.Tensor) else np.asarray(image)
-  expected = f'uint8 [B, {height}, {width}, {channels}]'
-  if array.dtype != np.uint8:
-    raise ExportError(f'{what} must be {expected}, got dtype {array.dtype}: pass the uint8 '
-                      'pixels (0..255), not floats')
-  if array.ndim != 4:
-    raise ExportError(f'{what} must be {expected}, got shape {array.shape}: '
-                      + ('add the batch axis (image[None])' if array.ndim == 3 else
-                         'a batch of frames is 4-D'))
-  if tuple(array.shape[1:]) != (height, width, channels):
-    raise ExportError(f'{what} must be {expected}, got shape {array.shape}: resize frames with '
-                      'vid2depth_indoor.data.format.resize_image to the model size')
+  problem = tflite_runner.uint8_batch_problem(array, height, width, channels, what)
+  if problem:
+    raise ExportError(problem)
   return array
 
 

@@ -63,6 +63,27 @@ def default_threads() -> int:
   return max(1, os.cpu_count() or 1)
 
 
+def uint8_batch_problem(array: np.ndarray, height: int, width: int, channels: int,
+                        what: str = 'image') -> str:
+  """Why `array` is not a uint8 [B, height, width, channels] batch, with the fix; '' if it is.
+
+  The one check of an image batch before it reaches a model, shared with export_lib (this
+  module stays numpy-only so that it can be copied to a device on its own).
+  """
+  expected = f'uint8 [B, {height}, {width}, {channels}]'
+  if array.dtype != np.uint8:
+    return (f'{what} must be {expected}, got dtype {array.dtype}: pass the uint8 pixels '
+            '(0..255), not floats')
+  if array.ndim != 4:
+    return (f'{what} must be {expected}, got shape {array.shape}: '
+            + ('add the batch axis (image[None])' if array.ndim == 3 else
+               'a batch of frames is 4-D'))
+  if tuple(array.shape[1:]) != (height, width, channels):
+    return (f'{what} must be {expected}, got shape {array.shape}: resize frames with '
+            'vid2depth_indoor.data.format.resize_image to the model size')
+  return ''
+
+
 def check_frames(image, height: int, width: int) -> np.ndarray:
   """Python-side check of a batch (one-line errors, before the interpreter sees it).
 
@@ -78,17 +99,9 @@ def check_frames(image, height: int, width: int) -> np.ndarray:
     TFLiteError: wrong dtype, rank or size.
   """
   array = np.asarray(image)
-  expected = f'uint8 [B, {height}, {width}, 3]'
-  if array.dtype != np.uint8:
-    raise TFLiteError(f'image must be {expected}, got dtype {array.dtype}: pass the uint8 '
-                      'pixels (0..255), not floats')
-  if array.ndim != 4:
-    raise TFLiteError(f'image must be {expected}, got shape {array.shape}: '
-                      + ('add the batch axis (image[None])' if array.ndim == 3 else
-                         'a batch of frames is 4-D'))
-  if tuple(array.shape[1:]) != (height, width, 3):
-    raise TFLiteError(f'image must be {expected}, got shape {array.shape}: resize frames with '
-                      'vid2depth_indoor.data.format.resize_image to the model size')
+  problem = uint8_batch_problem(array, height, width, 3)
+  if problem:
+    raise TFLiteError(problem)
   return array
 
 
