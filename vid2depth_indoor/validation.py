@@ -162,13 +162,7 @@ def read_history(path: str) -> List[HistoryRow]:
 
 def write_history(path: str, rows: Sequence[HistoryRow]) -> None:
   """Rewrites val_history.csv atomically (rows are few: one per validation)."""
-  tmp = path + '.tmp'
-  with open(tmp, 'w', newline='') as f:
-    writer = csv.DictWriter(f, fieldnames=list(HISTORY_COLUMNS))
-    writer.writeheader()
-    for row in rows:
-      writer.writerow(row.as_csv())
-  os.replace(tmp, path)
+  depth_eval.write_csv(path, HISTORY_COLUMNS, rows)
 
 
 def best_row(rows: Sequence[HistoryRow]) -> Optional[HistoryRow]:

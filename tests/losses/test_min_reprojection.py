@@ -16,7 +16,7 @@ import tensorflow as tf
 
 from tests.conftest import REPO_ROOT
 from tests.geometry import numpy_reference
-from tests.losses.test_total import B, H, K, S, W, _inputs, _intrinsics
+from tests.losses.test_total import B, H, K, S, W, _inputs, _intrinsics, compiled_total
 from vid2depth_indoor import config
 from vid2depth_indoor.losses import total
 
@@ -282,14 +282,7 @@ def test_levers_in_a_tf_function_with_dynamic_batch():
   stack, disparities, ego = _inputs(18)
   k, k_inv = _intrinsics()
   cfg = config.LossConfig(min_reprojection=True, automask=True)
-  specs = [tf.TensorSpec([None, H // 2 ** s, W // 2 ** s, 1]) for s in range(4)]
-
-  @tf.function(input_signature=[tf.TensorSpec([None, H, W, 3 * S]), [specs] * S,
-                                tf.TensorSpec([None, S - 1, 6]), tf.TensorSpec([None, 4, 3, 3]),
-                                tf.TensorSpec([None, 4, 3, 3])])
-  def fn(*args):
-    return total.compute_losses(*args, cfg).total
-
+  fn = compiled_total(cfg)
   eager = total.compute_losses(stack, disparities, ego, k, k_inv, cfg).total
   assert float(fn(stack, disparities, ego, k, k_inv)) == pytest.approx(float(eager), rel=1e-5)
 

@@ -197,10 +197,8 @@ def test_gradients_are_finite(mode):
   assert np.abs(grads[0].numpy()).max() > 0
 
 
-def test_dynamic_batch_in_a_tf_function():
-  stack, disparities, ego = _inputs(4)
-  k, k_inv = _intrinsics()
-  cfg = config.LossConfig()
+def compiled_total(cfg):
+  """compute_losses(...).total as a tf.function with an unknown batch size."""
   specs = [tf.TensorSpec([None, H // 2 ** s, W // 2 ** s, 1]) for s in range(4)]
 
   @tf.function(input_signature=[tf.TensorSpec([None, H, W, 3 * S]), [specs] * S,
@@ -209,6 +207,14 @@ def test_dynamic_batch_in_a_tf_function():
   def fn(*args):
     return total.compute_losses(*args, cfg).total
 
+  return fn
+
+
+def test_dynamic_batch_in_a_tf_function():
+  stack, disparities, ego = _inputs(4)
+  k, k_inv = _intrinsics()
+  cfg = config.LossConfig()
+  fn = compiled_total(cfg)
   eager = total.compute_losses(stack, disparities, ego, k, k_inv, cfg).total
   assert float(fn(stack, disparities, ego, k, k_inv)) == pytest.approx(float(eager), rel=1e-5)
   one = float(fn(stack[:1], [[d[:1] for d in f] for f in disparities], ego[:1], k[:1], k_inv[:1]))

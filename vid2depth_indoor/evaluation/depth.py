@@ -404,14 +404,19 @@ def evaluate_methods(frames: Sequence[EvalFrame], sources: Mapping[str, Predicti
   return summaries, rows
 
 
-def write_frame_csv(path: str, rows: Iterable[FrameRow]) -> None:
-  """Writes the per-frame rows (CSV_COLUMNS) atomically."""
+def write_csv(path: str, columns: Sequence[str], rows: Iterable) -> None:
+  """Writes rows (objects with .as_csv() -> {column: text}) under a header, atomically."""
   directory = os.path.dirname(os.path.abspath(path))
   os.makedirs(directory, exist_ok=True)
   tmp = path + '.tmp'
   with open(tmp, 'w', newline='') as f:
-    writer = csv.DictWriter(f, fieldnames=list(CSV_COLUMNS))
+    writer = csv.DictWriter(f, fieldnames=list(columns))
     writer.writeheader()
     for row in rows:
       writer.writerow(row.as_csv())
   os.replace(tmp, path)
+
+
+def write_frame_csv(path: str, rows: Iterable[FrameRow]) -> None:
+  """Writes the per-frame rows (CSV_COLUMNS) atomically."""
+  write_csv(path, CSV_COLUMNS, rows)
