@@ -16,7 +16,8 @@ import tensorflow as tf
 
 from tests.conftest import REPO_ROOT
 from tests.geometry import numpy_reference
-from tests.losses.test_total import B, H, K, S, W, _inputs, _intrinsics, compiled_total
+from tests.losses.test_total import (B, H, K, S, W, _inputs, _intrinsics, compiled_total,
+                                     static_snippet)
 from vid2depth_indoor import config
 from vid2depth_indoor.losses import total
 
@@ -242,11 +243,7 @@ def test_static_scene_is_fully_auto_masked(mode, min_reprojection):
 
 @pytest.mark.parametrize('mode', ['paper', 'vid2depth'])
 def test_identical_frames_and_zero_motion_give_zero_with_both_levers(mode):
-  rng = np.random.default_rng(16)
-  frame = rng.uniform(size=(B, H, W, 3)).astype(np.float32)
-  stack = np.concatenate([frame] * S, axis=-1)
-  disparities = [[np.full((B, H // 2 ** s, W // 2 ** s, 1), 0.5, np.float32) for s in range(4)]
-                 for _ in range(S)]
+  stack, disparities = static_snippet(16)
   k, k_inv = _intrinsics()
   out = total.compute_losses(stack, disparities, np.zeros((B, S - 1, 6), np.float32), k, k_inv,
                              config.LossConfig(loss_mode=mode, min_reprojection=True,

@@ -103,13 +103,18 @@ def test_middle_index_pairs_and_signs():
       (1, 1), (2, 1)]
 
 
-@pytest.mark.parametrize('mode', ['paper', 'vid2depth'])
-def test_identical_frames_and_zero_motion_give_zero(mode):
-  rng = np.random.default_rng(0)
-  frame = rng.uniform(size=(B, H, W, 3)).astype(np.float32)
+def static_snippet(seed):
+  """S copies of one random frame and a constant disparity 0.5 at every scale: a static scene."""
+  frame = np.random.default_rng(seed).uniform(size=(B, H, W, 3)).astype(np.float32)
   stack = np.concatenate([frame] * S, axis=-1)
   disparities = [[np.full((B, H // 2 ** s, W // 2 ** s, 1), 0.5, np.float32) for s in range(4)]
                  for _ in range(S)]
+  return stack, disparities
+
+
+@pytest.mark.parametrize('mode', ['paper', 'vid2depth'])
+def test_identical_frames_and_zero_motion_give_zero(mode):
+  stack, disparities = static_snippet(0)
   k, k_inv = _intrinsics(np.array([[32.0, 0, 16.0], [0, 32.0, 8.0], [0, 0, 1]]))
   out = total.compute_losses(stack, disparities, np.zeros((B, S - 1, 6), np.float32), k, k_inv,
                              config.LossConfig(loss_mode=mode, icp_weight=0.0))
