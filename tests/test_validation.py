@@ -20,6 +20,7 @@ from vid2depth_indoor import train_lib
 from vid2depth_indoor import validation
 from vid2depth_indoor.data import format as data_format
 from vid2depth_indoor.evaluation import depth as depth_eval
+from vid2depth_indoor.evaluation import rgbd
 
 VAL_FRAMES = 4
 LINE = re.compile(r'val step (\d+) \| AbsRel (\S+) \(constant (\S+)\) \| RMSE (\S+) \((\S+)\) \| '
@@ -35,7 +36,7 @@ def val_experiment(data_dir, run_dir, val_list, **overrides):
 
 def chosen_frames(val_list):
   """The frames validation should use, derived here independently of validation.py."""
-  frames = [f for f in validation.list_frames(str(val_list)) if f.depth_path]
+  frames = [f for f in rgbd.load_test_frames(str(val_list))[1] if f.depth_path]
   picks = np.unique(np.round(np.linspace(0, len(frames) - 1, VAL_FRAMES)).astype(int))
   return [frames[i] for i in picks]
 

@@ -83,18 +83,6 @@ def spread_evenly(count: int, max_count: int) -> List[int]:
   return sorted({int(round(i)) for i in np.linspace(0, count - 1, max_count)})
 
 
-def list_frames(test_list: str) -> List[rgbd.EvalFrame]:
-  """Every frame of a gen_data test list (one `# dataset_dir=` block or several).
-
-  Raises:
-    rgbd.FormatError: the list is malformed or names a sequence folder that does not exist.
-  """
-  # load_test_frames returns (dataset dir, frames); a list of several blocks names several
-  # folders, so only the frames are used here.
-  loaded = rgbd.load_test_frames(test_list)
-  return list(loaded[-1] if isinstance(loaded, tuple) else loaded)
-
-
 def load_validation_set(test_list: str, max_frames: int, img_height: int,
                         img_width: int) -> ValidationSet:
   """Chooses the frames with ground-truth depth and decodes their images at model resolution.
@@ -108,7 +96,7 @@ def load_validation_set(test_list: str, max_frames: int, img_height: int,
                           '(<data_dir>/test.txt) or leave --val_list empty to train without '
                           'validation')
   try:
-    frames = list_frames(test_list)
+    _, frames = rgbd.load_test_frames(test_list)  # every block's frames, absolute paths
   except rgbd.FormatError as e:
     raise ValidationError(f'{where}: {e}') from e
   with_depth = [frame for frame in frames if frame.depth_path is not None]
