@@ -21,6 +21,12 @@ e.g. 1,2): snippet frames N training frames apart. --rectify=groundtruth|estimat
 rectification (Bian et al. 2020), each non-middle frame rotated to the middle frame's
 orientation (gen_data/rectify.py).
 
+--data_dir records the settings that made it (gen_data.json): rerunning with the same settings
+rewrites it; a --data_dir made with other settings (size, sample_every, source, ...) is refused
+with one line naming them, unless --overwrite, which first deletes gen_data's own files there
+(train/val/test lists, the strips of the recorded sequences, video test frames, gen_data.json)
+and leaves any other file alone.
+
 Imports no TensorFlow: it forks worker processes.
 """
 
@@ -82,6 +88,7 @@ flags.DEFINE_string('depth_dir', _default('depth_dir'), _doc('depth_dir'))
 flags.DEFINE_float('video_fps', _default('video_fps'), _doc('video_fps'))
 flags.DEFINE_string('snippet_stride', _default('snippet_stride'), _doc('snippet_stride'))
 flags.DEFINE_enum('rectify', _default('rectify'), list(_C.RECTIFY_MODES), _doc('rectify'))
+flags.DEFINE_bool('overwrite', _default('overwrite'), _doc('overwrite'))
 flags.mark_flags_as_required(['dataset_dir', 'data_dir'])
 
 FLAGS = flags.FLAGS

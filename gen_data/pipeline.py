@@ -19,8 +19,9 @@ blur of the warp is then shrunk by the downsampling, and K_src is exact where th
 not (the scaling has no half-pixel term). A frame serves several snippets with a different
 middle frame each, so it is warped per snippet; the middle frame is not warped.
 
-OpenCV is used only for single-threaded calls (imdecode, imencode, remap maps): once OpenCV's
-thread pool has started in a process, forked children that touch it deadlock.
+OpenCV is used only for single-threaded calls (imwrite, remap maps; frames are decoded with PIL,
+by format.read_image): once OpenCV's thread pool has started in a process, forked children that
+touch it deadlock.
 
 Speed: PNG decoding dominates, so each worker process owns a contiguous run of snippets and
 decodes each of its frames once, although a frame appears in up to seq_length snippets (only the
@@ -31,7 +32,6 @@ checked (signature and end marker, O(1)) but not decoded. No TensorFlow here: th
 import concurrent.futures
 from concurrent.futures.process import BrokenProcessPool
 import dataclasses
-import json
 import math
 import multiprocessing
 import os
@@ -47,6 +47,7 @@ from gen_data import snippets as snippets_lib
 from gen_data import tum
 from gen_data import video as video_lib
 from gen_data.common import Frame, GenDataError, Reporter, Sequence
+from vid2depth_indoor import output_dirs
 from vid2depth_indoor.config import GenDataConfig
 from vid2depth_indoor.data import format as data_format
 
@@ -416,14 +417,44 @@ def _check_depth_scale(frames: List[Frame], depth_scale: float, reporter: Report
 
 
 def _write_record(data_dir: str, config: GenDataConfig, summary: 'Summary') -> None:
-  """gen_data.json: the options and counts of the run, for whoever evaluates the test set."""
-  record = {'config': dataclasses.asdict(config),
-            'summary': {k: v for k, v in dataclasses.asdict(summary).items()
-                        if k not in ('warnings',)}}
-  path = os.path.join(data_dir, RECORD_NAME)
-  with open(path + '.tmp', 'w') as f:
-    json.dump(record, f, indent=2, sort_keys=True)
-  os.replace(path + '.tmp', path)
+  """gen_data.json: the options and counts of the run, for whoever evaluates the test set, and
+  the settings a rerun is checked against (output_dirs.py)."""
+  try:
+    output_dirs.write_record(
+        data_dir, RECORD_NAME, 'gen_data', record_settings(config), complete=True,
+        folders=summary.folder.split(','), config=dataclasses.asdict(config),
+        summary={k: v for k, v in dataclasses.asdict(summary).items() if k not in ('warnings',)})
+  except output_dirs.OutputDirError as e:
+    raise GenDataError(str(e)) from None
+
+
+# GenDataConfig fields that do not change the output (not compared on a rerun).
+_UNRECORDED_FIELDS = ('data_dir', 'num_threads', 'overwrite')
+
+
+def record_settings(config: GenDataConfig) -> Dict[str, Any]:
+  """The settings that made a --data_dir (its gen_data.json 'settings'): paths made absolute."""
+  settings = {k: v for k, v in dataclasses.asdict(config).items() if k not in _UNRECORDED_FIELDS}
+  settings['dataset_dir'] = ','.join(os.path.abspath(d) for d in config.dataset_dirs())
+  if config.depth_dir:
+    settings['depth_dir'] = os.path.abspath(config.depth_dir)
+  return settings
+
+
+def owned_files(data_dir: str, record: Optional[Dict[str, Any]],
+                folders: SequenceType[str] = ()) -> List[str]:
+  """gen_data's own files in data_dir: the lists, the strips of the recorded folders and of
+  `folders` (.jpg, _cam.txt, _rot.txt), a video's test frames. --overwrite deletes these."""
+  names = list(folders) + [f for f in ((record or {}).get('folders') or [])
+                           if isinstance(f, str) and f and os.sep not in f and f not in folders]
+  files = [os.path.join(data_dir, n) for n in (data_format.TRAIN_LIST_NAME,
+                                               data_format.VAL_LIST_NAME,
+                                               data_format.TEST_LIST_NAME)
+           if os.path.isfile(os.path.join(data_dir, n))]
+  for name in names:
+    files += output_dirs.files_matching(data_dir, name, ('.jpg', '_cam.txt', '_rot.txt'))
+  files += output_dirs.files_matching(data_dir, video_lib.VIDEO_FRAMES_DIR, ('.png',))
+  return files
 
 
 def _load_sequence(dataset_dir: str, config: GenDataConfig, data_dir: str,
@@ -519,6 +550,7 @@ def _generate_sequence(source: str, seq: Sequence, folder: str, config: GenDataC
   try:
     src_w, src_h = _source_size(dataclasses.replace(seq, frames=frames))
     tum.check_preset_size(config.camera, is_preset, src_w, src_h, source)
+    tum.check_source_intrinsics(k_src, config.camera, config.intrinsics, src_w, src_h, source)
   except (data_format.FormatError, tum.SequenceError) as e:
     raise GenDataError(str(e)) from None
   k_out = data_format.scale_intrinsics(k_src, config.img_width / src_w,
@@ -694,7 +726,14 @@ def generate(config: GenDataConfig, reporter: Optional[Reporter] = None) -> Summ
   folders = folder_names([s.name for s in seqs])
   summary = Summary(data_dir=data_dir, folder=','.join(folders), num_sequences=len(seqs),
                     threads=num_threads)
-  os.makedirs(data_dir, exist_ok=True)
+  # Before anything is written: a --data_dir made with other settings is refused (or, with
+  # --overwrite, gen_data's own files there are deleted), so no stale strip or list stays.
+  try:
+    output_dirs.prepare_output_dir(
+        data_dir, '--data_dir', 'gen_data', RECORD_NAME, record_settings(config),
+        lambda d, record: owned_files(d, record, folders), config.overwrite)
+  except output_dirs.OutputDirError as e:
+    raise GenDataError(str(e)) from None
   rng = np.random.RandomState(config.val_seed)
   snippets_of: List[List[Tuple[str, bool]]] = []
   blocks: List[data_format.TestBlock] = []

@@ -202,16 +202,41 @@ def parse_intrinsics(text: str) -> Tuple[float, float, float, float]:
   """Parses '--intrinsics=fx,fy,cx,cy'.
 
   Raises:
-    SequenceError: not four positive-focal numbers.
+    SequenceError: not four finite numbers with positive focal lengths
+      (data_format.check_intrinsics; the principal point is checked against the source size by
+      check_source_intrinsics).
   """
+  fix = ('expected fx,fy,cx,cy in pixels at the source resolution, e.g. '
+         '--intrinsics=585,585,320,240')
   try:
     values = tuple(float(v) for v in text.split(','))
   except ValueError:
     values = ()
-  if len(values) != 4 or values[0] <= 0 or values[1] <= 0:
-    raise SequenceError(f'--intrinsics={text!r}: expected fx,fy,cx,cy in pixels at the source '
-                        'resolution, e.g. --intrinsics=585,585,320,240')
+  if len(values) != 4:
+    raise SequenceError(f'--intrinsics={text!r}: {fix}')
+  try:
+    data_format.check_intrinsics(data_format.intrinsics_matrix(*values), f'--intrinsics={text!r}',
+                                 fix=fix)
+  except data_format.FormatError as e:
+    raise SequenceError(str(e)) from None
   return values  # type: ignore[return-value]
+
+
+def check_source_intrinsics(k: np.ndarray, camera: str, intrinsics: str, width: int, height: int,
+                            dataset_dir: str) -> None:
+  """Refuses a K (from --intrinsics or --camera) whose principal point is outside the frames.
+
+  Raises:
+    SequenceError: data_format.check_intrinsics' message, naming the flag and the sequence.
+  """
+  flag = f'--intrinsics={intrinsics!r}' if intrinsics else f'--camera={camera}'
+  try:
+    data_format.check_intrinsics(k, f'{flag} for {dataset_dir}', width, height,
+                                 fix='pass fx,fy,cx,cy in pixels at the source resolution '
+                                 f'{width}x{height} (cx near {width / 2:g}, cy near '
+                                 f'{height / 2:g})')
+  except data_format.FormatError as e:
+    raise SequenceError(str(e)) from None
 
 
 def camera_intrinsics(camera: str, intrinsics: str) -> Tuple[np.ndarray, Tuple[float, ...], bool]:

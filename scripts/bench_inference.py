@@ -61,9 +61,8 @@ def sample_frames(count: int) -> np.ndarray:
   paths = sorted(glob.glob(os.path.join(shared, '*', 'rgb', '*.png')) +
                  glob.glob(os.path.join(shared, '*', 'rgb', '*.jpg')))
   if paths:
-    from PIL import Image  # pylint: disable=import-outside-toplevel
     step = max(1, len(paths) // count)
-    frames = [format_lib.resize_image(np.asarray(Image.open(p).convert('RGB')), WIDTH, HEIGHT)
+    frames = [format_lib.resize_image(format_lib.read_image(p), WIDTH, HEIGHT)
               for p in paths[::step][:count]]
     return np.stack(frames), 'shared RGB-D frames'
   import scipy.ndimage  # pylint: disable=import-outside-toplevel

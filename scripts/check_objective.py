@@ -58,6 +58,7 @@ def _source_intrinsics(frames):
   k, _, is_preset = tum.camera_intrinsics(FLAGS.camera, FLAGS.intrinsics)
   width, height = data_format.image_size(frames[0].rgb_file)
   tum.check_preset_size(FLAGS.camera, is_preset, width, height, FLAGS.dataset_dir)
+  tum.check_source_intrinsics(k, FLAGS.camera, FLAGS.intrinsics, width, height, FLAGS.dataset_dir)
   return k
 
 

@@ -475,8 +475,10 @@ def generate_data(split: str, progress: Progress) -> Tuple[str, str]:
     return data_dir, digest(stamp)
   tic = time.perf_counter()
   progress('gen_data', f'{split}: {FLAGS.dataset_dir} -> {data_dir}')
-  run_program([sys.executable, GEN_DATA_PROGRAM] + args, os.path.join(data_dir, 'gen_data.log'),
-              progress, 'gen_data', echo=('gen_data:',))
+  # Its stamp differs, so this split is redone: --overwrite lets gen_data delete its own earlier
+  # output there (without it a data_dir of other settings is refused), not in the stamp.
+  run_program([sys.executable, GEN_DATA_PROGRAM] + args + ['--overwrite'],
+              os.path.join(data_dir, 'gen_data.log'), progress, 'gen_data', echo=('gen_data:',))
   write_stamp(data_dir, stamp)
   progress('gen_data', f'{split}: done in {time.perf_counter() - tic:.1f} s')
   return data_dir, digest(stamp)

@@ -148,6 +148,9 @@ class GenDataConfig:
       (each non-middle frame warped by K R K^-1 to remove its rotation relative to the middle
       frame, R from groundtruth.txt) or 'estimated' (R from the two images: SIFT, essential
       matrix); the removed rotations are written beside the strips (`<frame_id>_rot.txt`).
+    overwrite: a --data_dir holding gen_data output made with other settings (its gen_data.json)
+      is refused unless this is set; then gen_data's own files there (lists, strips, video test
+      frames, gen_data.json) are deleted first; other files stay. Same settings: rewritten.
   """
   dataset_name: str = 'tum'
   dataset_dir: str = ''
@@ -171,6 +174,7 @@ class GenDataConfig:
   video_fps: float = 0.0
   snippet_stride: str = '1'
   rectify: str = 'none'
+  overwrite: bool = False
 
   RECTIFY_MODES = ('none', 'estimated', 'groundtruth')  # No annotation: a constant, not a field.
 

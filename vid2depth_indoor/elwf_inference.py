@@ -20,6 +20,10 @@ percentile, plasma, as vid2depth's inference); with --depth_png, `depth_png/<nam
 value = depth x --depth_scale, where the depth is first scaled by median(ground truth) /
 median(prediction) for test.txt frames that list a depth PNG (--png_scaling=gt_median; monocular
 depth has no metric scale), clipped to 0..65535 (the count of clipped pixels is reported).
+--output_dir records the settings that made it in elwf_inference.json (models, input, ensemble
+and filter options): a rerun with the same settings rewrites its files; a folder of predictions
+made with other settings is refused (evaluate.py would score a mixture) unless --overwrite,
+which first deletes this program's files there (.npy, preview/, depth_png/, the record).
 
 --tflite_path (with --tflite_quantization, --representative_data as export.py's) also writes the
 pipeline as ONE TensorFlow Lite file with the same `depth` signature at batch 1, in stock TFLite
@@ -51,6 +55,7 @@ import numpy as np
 
 from vid2depth_indoor import app_flags
 from vid2depth_indoor import config as config_lib
+from vid2depth_indoor import output_dirs
 from vid2depth_indoor.data import format as format_lib
 
 FLAGS = flags.FLAGS
@@ -62,7 +67,11 @@ flags.DEFINE_string('input', '', 'A folder of images, a video file, or a gen_dat
 flags.DEFINE_string('output_dir', '', 'Where the prediction set goes (needed with --input).')
 flags.DEFINE_string('export_dir', '', 'Also write the pipeline as one SavedModel here.')
 flags.DEFINE_bool('overwrite', False, 'Replace an existing SavedModel at --export_dir and an '
-                  'existing --tflite_path.')
+                  'existing --tflite_path, and delete the earlier predictions in --output_dir '
+                  '(its .npy, preview/ and depth_png/ files and elwf_inference.json; other files '
+                  'stay). Without it, an --output_dir whose elwf_inference.json records other '
+                  'settings (models, input, filter, ...) is refused; the same settings rewrite '
+                  'it.')
 flags.DEFINE_string('tflite_path', '', 'Also write the pipeline as ONE TensorFlow Lite file here '
                     '(--filter=max or none; settings in <file>.json).')
 flags.DEFINE_enum('tflite_quantization', 'none', ['none', 'float16', 'dynamic_range', 'int8'],
@@ -74,9 +83,10 @@ flags.DEFINE_integer('max_frames', 0, 'Stop after this many frames (0: all).')
 flags.DEFINE_float('depth_scale', config_lib.field_default(config_lib.EvalConfig, 'depth_scale'),
                    'Depth PNG value per depth unit (metres after gt_median scaling): TUM 5000. '
                    'Also reads the ground-truth depth PNGs of a test.txt.')
-app_flags.define_flags(config_lib.EnsembleConfig, (
-    'flip_mode', 'member_normalization', 'combine', 'filter', 'filter_size', 'batch_size',
-    'depth_png', 'png_scaling', 'preview', 'preview_percentile', 'colormap'))
+_OPTION_FIELDS = ('flip_mode', 'member_normalization', 'combine', 'filter', 'filter_size',
+                  'batch_size', 'depth_png', 'png_scaling', 'preview', 'preview_percentile',
+                  'colormap')
+app_flags.define_flags(config_lib.EnsembleConfig, _OPTION_FIELDS)
 flags.mark_flags_as_required(['model_dirs'])
 
 
@@ -92,14 +102,12 @@ class InputError(ValueError):
   """An input that cannot be read (the message names it)."""
 
 
-def read_image(path: str) -> np.ndarray:
-  """uint8 RGB [H, W, 3] of an image file (grey and RGBA converted)."""
-  from PIL import Image  # pylint: disable=import-outside-toplevel
+def _read_image(path: str) -> np.ndarray:
+  """uint8 RGB [H, W, 3]: the project's one reader (format.read_image), as gen_data reads it."""
   try:
-    with Image.open(path) as im:
-      return np.asarray(im.convert('RGB'))
-  except (OSError, ValueError) as e:
-    raise InputError(f'{path}: cannot read this image ({e})') from e
+    return format_lib.read_image(path)
+  except format_lib.FormatError as e:
+    raise InputError(str(e)) from None
 
 
 def image_folder_frames(folder: str) -> Tuple[int, Iterator[Frame]]:
@@ -112,7 +120,7 @@ def image_folder_frames(folder: str) -> Tuple[int, Iterator[Frame]]:
   if duplicates:
     raise InputError(f'{folder}: several images share the name {duplicates[0]!r} (e.g. .png '
                      'and .jpg); predictions are named by stem: keep one of them')
-  return len(paths), (Frame(s, read_image(p)) for s, p in zip(stems, paths))
+  return len(paths), (Frame(s, _read_image(p)) for s, p in zip(stems, paths))
 
 
 def test_list_frames(path: str) -> Tuple[int, Iterator[Frame]]:
@@ -126,7 +134,7 @@ def test_list_frames(path: str) -> Tuple[int, Iterator[Frame]]:
   def frames():
     for entry in entries:
       depth = os.path.join(dataset_dir, entry.depth_path) if entry.depth_path else None
-      yield Frame(entry.timestamp, read_image(os.path.join(dataset_dir, entry.rgb_path)), depth)
+      yield Frame(entry.timestamp, _read_image(os.path.join(dataset_dir, entry.rgb_path)), depth)
 
   return len(entries), frames()
 
@@ -210,10 +218,28 @@ def write_outputs(frame: Frame, depth: np.ndarray, disparity: np.ndarray,
     Image.fromarray(values).save(os.path.join(output_dir, 'depth_png', frame.name + '.png'))
 
 
+RECORD_NAME = 'elwf_inference.json'
+
+
+def output_settings(options: config_lib.EnsembleConfig) -> dict:
+  """What makes the files of --output_dir (its elwf_inference.json; batch size excluded)."""
+  settings = {name: getattr(options, name) for name in _OPTION_FIELDS if name != 'batch_size'}
+  settings.update(model_dirs=[os.path.abspath(d) for d in FLAGS.model_dirs],
+                  input=os.path.abspath(FLAGS.input), max_frames=FLAGS.max_frames,
+                  depth_scale=FLAGS.depth_scale if options.depth_png else None)
+  return settings
+
+
+def owned_files(output_dir: str, record) -> List[str]:
+  """This program's files in output_dir: `<name>.npy`, preview/*.png, depth_png/*.png."""
+  del record  # The file names do not depend on the settings.
+  return (output_dirs.files_matching(output_dir, '', ('.npy',))
+          + output_dirs.files_matching(output_dir, 'preview', ('.png',))
+          + output_dirs.files_matching(output_dir, 'depth_png', ('.png',)))
+
+
 def ensemble_from_flags() -> config_lib.EnsembleConfig:
-  return app_flags.section_from_flags(config_lib.EnsembleConfig, (
-      'flip_mode', 'member_normalization', 'combine', 'filter', 'filter_size', 'batch_size',
-      'depth_png', 'png_scaling', 'preview', 'preview_percentile', 'colormap'))
+  return app_flags.section_from_flags(config_lib.EnsembleConfig, _OPTION_FIELDS)
 
 
 def main(argv):
@@ -238,7 +264,11 @@ def main(argv):
   if FLAGS.input:
     try:
       total, frames = open_input(FLAGS.input)  # Before TensorFlow: bad input fails fast.
-    except InputError as e:
+      # Also before TensorFlow: predictions of other settings are never mixed with these.
+      output_dirs.prepare_output_dir(FLAGS.output_dir, '--output_dir', 'elwf_inference',
+                                     RECORD_NAME, output_settings(options), owned_files,
+                                     FLAGS.overwrite)
+    except (InputError, output_dirs.OutputDirError) as e:
       app_flags.fail(str(e))
   if FLAGS.tflite_path:
     from vid2depth_indoor import tflite_export  # pylint: disable=import-outside-toplevel
@@ -282,10 +312,9 @@ def main(argv):
     if not FLAGS.input:
       return
     height, width = members[0].height, members[0].width
-    os.makedirs(FLAGS.output_dir, exist_ok=True)
     for sub, wanted in (('preview', options.preview), ('depth_png', options.depth_png)):
       if wanted:
-        os.makedirs(os.path.join(FLAGS.output_dir, sub), exist_ok=True)
+        output_dirs.make_dir(os.path.join(FLAGS.output_dir, sub), '--output_dir')
     if FLAGS.max_frames:
       total = min(total, FLAGS.max_frames) if total > 0 else FLAGS.max_frames
     stats = dict(frames=0, clipped=0, clipped_frames=0, gt_scaled=0, no_gt=0)
@@ -303,6 +332,7 @@ def main(argv):
       depth, disparity = out['depth'].numpy()[..., 0], out['disparity'].numpy()[..., 0]
       compute += time.perf_counter() - tic
       for i, frame in enumerate(batch):
+        ensemble.check_finite_depth(depth[i], frame.name)  # Not silently all-zero PNGs.
         write_outputs(frame, depth[i], disparity[i], options, lut, stats)
       stats['frames'] += len(batch)
       elapsed = time.perf_counter() - start
@@ -310,12 +340,21 @@ def main(argv):
             f'{stats["frames"] / elapsed:.1f} frames/s overall, '
             f'{stats["frames"] / max(compute, 1e-9):.1f} frames/s model', flush=True)
   except (ensemble.EnsembleError, export_lib.ExportError, InputError, OpLibraryError,
-          config_lib.ConfigError, tflite_export.TFLiteExportError) as e:
+          config_lib.ConfigError, tflite_export.TFLiteExportError,
+          output_dirs.OutputDirError) as e:
     app_flags.fail(str(e))
   except tf.errors.InvalidArgumentError as e:
     app_flags.fail(e.message.strip().splitlines()[0])
+  except OSError as e:  # e.g. the disk filled up while writing the predictions
+    app_flags.fail(f'--output_dir={FLAGS.output_dir}: writing failed '
+                   f'({output_dirs.describe_os_error(e)}: {e.filename or ""})')
   if stats['frames'] == 0:
     app_flags.fail(f'--input={FLAGS.input}: no frames were read')
+  try:
+    output_dirs.write_record(FLAGS.output_dir, RECORD_NAME, 'elwf_inference',
+                             output_settings(options), complete=True, frames=stats['frames'])
+  except output_dirs.OutputDirError as e:
+    app_flags.fail(str(e))
   print(f'wrote {stats["frames"]} predictions (float32 depth {width}x{height}) to '
         f'{FLAGS.output_dir}')
   if options.depth_png:

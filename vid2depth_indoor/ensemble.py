@@ -458,3 +458,23 @@ def depth_to_png(depth: np.ndarray, scale: float) -> tuple:
   values = np.rint(np.asarray(depth, np.float64) * scale)
   clipped = int(np.count_nonzero(values > 65535))
   return np.clip(values, 0, 65535).astype(np.uint16), clipped
+
+
+def check_finite_depth(depth: np.ndarray, frame: str) -> None:
+  """Refuses a non-finite prediction: it would be written as NaN arrays and all-zero PNGs.
+
+  A finite model's depth is 1 / disparity with disparity in (min_disp, min_disp + scaling), so
+  any NaN or Inf pixel means the model itself is broken (a diverged checkpoint, exported).
+
+  Args:
+    depth: float [H, W] (or any shape), one frame's depth.
+    frame: the frame's name, for the message.
+
+  Raises:
+    EnsembleError: naming the frame and how many pixels are non-finite.
+  """
+  bad = int(np.count_nonzero(~np.isfinite(depth)))
+  if bad:
+    raise EnsembleError(f'frame {frame}: the model\'s depth is NaN/Inf at {bad} of {depth.size} '
+                        'pixels; the SavedModel holds non-finite weights (a diverged checkpoint?): '
+                        're-export a finite checkpoint')

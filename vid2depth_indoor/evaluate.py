@@ -47,6 +47,7 @@ import numpy as np
 
 from vid2depth_indoor import app_flags
 from vid2depth_indoor import config as config_lib
+from vid2depth_indoor import output_dirs
 from vid2depth_indoor.evaluation import depth as depth_eval
 from vid2depth_indoor.evaluation import egomotion as ego_eval
 from vid2depth_indoor.evaluation import egomotion_predictions as ego_io
@@ -213,6 +214,12 @@ def main(argv):
     config = config_from_flags()
   except config_lib.ConfigError as e:
     app_flags.fail(str(e))
+  for name in ('output_csv', 'markdown'):  # Checked before the work: no traceback at the end.
+    if FLAGS[name].value:
+      try:
+        output_dirs.check_output_file(FLAGS[name].value, f'--{name}')
+      except output_dirs.OutputDirError as e:
+        app_flags.fail(str(e))
   sources = parse_named_dirs(FLAGS.predictions, 'predictions')
   ego_sources = parse_named_dirs(FLAGS.egomotion_predictions, 'egomotion_predictions')
   unknown_flipped = set(FLAGS.flipped_egomotion) - set(ego_sources)

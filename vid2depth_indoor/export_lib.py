@@ -41,6 +41,7 @@ import tensorflow as tf
 from google.protobuf import message
 
 from vid2depth_indoor import config as config_lib
+from vid2depth_indoor import output_dirs
 from vid2depth_indoor import tflite_runner
 
 DEPTH_SIGNATURE = 'depth'
@@ -404,6 +405,10 @@ def prepare_export_dir(export_dir: str, overwrite: bool) -> None:
 def _prepare_export_dir(export_dir: str, overwrite: bool) -> None:
   if not export_dir:
     raise ExportError('no export directory given (--export_dir)')
+  problem = output_dirs.path_problem(export_dir)  # e.g. under a file: one line, no traceback
+  if problem:
+    raise ExportError(f'--export_dir={export_dir}: cannot create this folder: {problem}; '
+                      'choose another --export_dir')
   if os.path.exists(export_dir):
     if not os.path.isdir(export_dir):
       raise ExportError(f'{export_dir} exists and is not a directory; choose another '
@@ -431,15 +436,24 @@ def save_module(module: tf.Module, export_dir: str, signatures: Dict[str, Any],
   """
   _prepare_export_dir(export_dir, overwrite)
   parent = os.path.dirname(os.path.abspath(export_dir))
-  os.makedirs(parent, exist_ok=True)
-  staging = tempfile.mkdtemp(prefix='.export-', dir=parent)
+  try:
+    os.makedirs(parent, exist_ok=True)
+    staging = tempfile.mkdtemp(prefix='.export-', dir=parent)
+  except OSError as e:
+    raise ExportError(f'--export_dir={export_dir}: cannot write in {parent} '
+                      f'({output_dirs.describe_os_error(e)})') from None
   try:
     tf.saved_model.save(module, staging, signatures=signatures)
     if os.path.exists(export_dir):
       shutil.rmtree(export_dir)
     os.replace(staging, export_dir)
-  except BaseException:
+  except BaseException as e:
     shutil.rmtree(staging, ignore_errors=True)
+    if isinstance(e, (OSError, tf.errors.ResourceExhaustedError)):  # e.g. the disk is full
+      reason = (output_dirs.describe_os_error(e) if isinstance(e, OSError)
+                else e.message.strip().splitlines()[0])
+      raise ExportError(f'writing the SavedModel {export_dir} failed ({reason}); free space or '
+                        'choose another --export_dir') from None
     raise
   return export_dir
 
@@ -525,6 +539,15 @@ def load_checkpoint(checkpoint_dir: str, **options) -> tuple:
     model, experiment, path = train_lib.load_trained_model(checkpoint_dir)
   except train_lib.TrainingError as e:
     raise ExportError(str(e)) from e
+  bad = train_lib.first_non_finite_variable(model.variables)
+  if bad is not None:  # A diverged run: its depth would be NaN for every pixel.
+    state = tf.train.get_checkpoint_state(checkpoint_dir)
+    earlier = [p for p in (state.all_model_checkpoint_paths if state else []) if p != path]
+    finite = train_lib.last_finite_checkpoint(earlier)
+    raise ExportError(f'{path}: variable {bad!r} is NaN/Inf; refusing to export it (the run '
+                      'diverged); ' + (f'the last finite checkpoint is {finite}: delete the later '
+                                       'ones or retrain from it' if finite else
+                                       'no checkpoint there is finite: retrain'))
   changes = {k: v for k, v in options.items() if v is not None}
   try:
     export = config_lib.replace(experiment.export, **changes)

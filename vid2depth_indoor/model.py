@@ -91,7 +91,15 @@ class Vid2DepthModel(keras.Model):
     return losses, outputs
 
   def train_step(self, batch: Dict[str, tf.Tensor]):
-    """One optimisation step; returns the total loss, the unweighted terms and diagnostics."""
+    """One optimisation step, applied only when every loss term and gradient is finite.
+
+    Returns:
+      (terms, maps, outputs, gradients_finite): terms {'total', unweighted terms...} (scalars),
+      the diagnostic maps, the ModelOutput, and bool [len(trainable_variables)], per variable
+      whether its gradient is all finite. When a term or a gradient is NaN or Inf the optimizer
+      is not applied at all (weights, Adam's moments and its step count stay as they were);
+      the caller raises (train_lib.train).
+    """
     with tf.GradientTape() as tape:
       losses, outputs = self.compute_losses(batch, training=True)
       objective = losses.total
@@ -99,9 +107,20 @@ class Vid2DepthModel(keras.Model):
         objective = objective + self.weight_decay_loss()
     variables = self.trainable_variables
     gradients = tape.gradient(objective, variables)
-    self.optimizer.apply(gradients, variables)
+    terms = {'total': objective, **losses.terms}
+    # One reduction per gradient (as Keras' LossScaleOptimizer); the terms are scalars.
+    gradients_finite = tf.stack([tf.reduce_all(tf.math.is_finite(g)) for g in gradients])
+    terms_finite = tf.reduce_all(tf.stack([tf.reduce_all(tf.math.is_finite(t))
+                                           for t in terms.values()]))
+
+    def apply():
+      self.optimizer.apply(gradients, variables)
+      return tf.constant(True)
+
+    tf.cond(tf.logical_and(terms_finite, tf.reduce_all(gradients_finite)), apply,
+            lambda: tf.constant(False))
     self.loss_tracker.update_state(objective)
-    return {'total': objective, **losses.terms}, losses.maps, outputs
+    return terms, losses.maps, outputs, gradients_finite
 
   def test_step(self, batch: Dict[str, tf.Tensor]):
     losses, _ = self.compute_losses(batch, training=False)

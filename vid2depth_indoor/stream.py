@@ -19,8 +19,11 @@ arrays).
 
 Outputs: --output_video, a video of (2 W) x H frames at model resolution (input | disparity
 colour-mapped over its 95th percentile, --colormap); --arrays_dir, `<frame index %06d>.npy`
-float32 depth [H, W]. The program prints frames/s (overall and sustained after the first
-batch), the model's time per batch, and the latency from capture to written output.
+float32 depth [H, W], with stream.json recording the settings (a rerun of a video file with the
+same settings rewrites it; other settings, or earlier arrays of a camera, are refused unless
+--overwrite, which deletes this program's .npy files there first). The program prints frames/s
+(overall and sustained after the first batch), the model's time per batch, and the latency from
+capture to written output.
 
 With --tflite_path the model is a TensorFlow Lite file run by tflite_runner.py's interpreter
 (num_threads = --threads, XNNPACK its default delegate for float models); it takes one frame
@@ -47,6 +50,7 @@ import numpy as np
 
 from vid2depth_indoor import app_flags
 from vid2depth_indoor import config as config_lib
+from vid2depth_indoor import output_dirs
 from vid2depth_indoor.data import format as format_lib
 
 FLAGS = flags.FLAGS
@@ -68,6 +72,11 @@ flags.DEFINE_string('arrays_dir', '', 'Write each frame\'s float32 depth [H, W] 
 flags.DEFINE_integer('max_frames', 0, 'Stop after this many frames (0: until the stream ends; '
                      'a camera runs until Ctrl-C).')
 flags.DEFINE_float('fps', 0.0, 'Frame rate of --output_video (0: the input\'s, else 30).')
+flags.DEFINE_bool('overwrite', False, 'Delete the earlier arrays in --arrays_dir first (its .npy '
+                  'files and stream.json; other files stay). Without it, an --arrays_dir whose '
+                  'stream.json records other settings (input, model, filter, ...), or any earlier '
+                  'arrays of a camera, is refused; a video file with the same settings rewrites '
+                  'it.')
 app_flags.define_flags(config_lib.EnsembleConfig, _ENSEMBLE_FIELDS)
 
 _END = object()
@@ -75,6 +84,42 @@ _END = object()
 
 class StreamError(ValueError):
   """A stream, pipeline or output that cannot be used (the message says which and why)."""
+
+
+RECORD_NAME = 'stream.json'
+
+
+def arrays_settings(options: config_lib.EnsembleConfig) -> dict:
+  """What makes the arrays of --arrays_dir (its stream.json; batch and queue sizes excluded)."""
+  settings = {name: getattr(options, name) for name in _ENSEMBLE_FIELDS
+              if name not in ('batch_size', 'queue_size', 'preview_percentile', 'colormap')}
+  settings.update(
+      input=FLAGS.input if FLAGS.input.isdigit() else os.path.abspath(FLAGS.input),
+      model_dirs=[os.path.abspath(d) for d in FLAGS.model_dirs],
+      pipeline_dir=os.path.abspath(FLAGS.pipeline_dir) if FLAGS.pipeline_dir else '',
+      tflite_path=os.path.abspath(FLAGS.tflite_path) if FLAGS.tflite_path else '',
+      max_frames=FLAGS.max_frames)
+  return settings
+
+
+def prepare_outputs(options: config_lib.EnsembleConfig) -> None:
+  """Checks --output_video's path and prepares --arrays_dir (output_dirs.py); StreamError."""
+  try:
+    if FLAGS.output_video:
+      output_dirs.check_output_file(FLAGS.output_video, '--output_video')
+    if not FLAGS.arrays_dir:
+      return
+    owned = lambda d, record: output_dirs.files_matching(d, '', ('.npy',))
+    if FLAGS.input.isdigit() and not FLAGS.overwrite and os.path.isdir(FLAGS.arrays_dir) and \
+        owned(FLAGS.arrays_dir, None):
+      # A camera's frames differ on every run, whatever the settings: never mix two runs.
+      raise StreamError(f'--arrays_dir={FLAGS.arrays_dir} holds the arrays of an earlier run and '
+                        'a camera stream cannot resume one; pass --overwrite to delete them (only '
+                        'this program\'s .npy files) or choose another --arrays_dir')
+    output_dirs.prepare_output_dir(FLAGS.arrays_dir, '--arrays_dir', 'stream', RECORD_NAME,
+                                   arrays_settings(options), owned, FLAGS.overwrite)
+  except output_dirs.OutputDirError as e:
+    raise StreamError(str(e)) from None
 
 
 @dataclasses.dataclass
@@ -308,6 +353,10 @@ def main(argv):
   if options.combine == 'pp' and len(FLAGS.model_dirs) > 1:
     app_flags.fail('--combine=pp post-processes ONE model with its mirrored input; got '
                    f'{len(FLAGS.model_dirs)} --model_dirs (use --combine=mean for ELWF)')
+  try:
+    prepare_outputs(options)  # Before TensorFlow: an unusable output fails fast.
+  except StreamError as e:
+    app_flags.fail(str(e))
   import cv2  # pylint: disable=import-outside-toplevel
   import tensorflow as tf  # pylint: disable=import-outside-toplevel
   from vid2depth_indoor import ensemble  # pylint: disable=import-outside-toplevel
@@ -323,15 +372,14 @@ def main(argv):
     capture, camera = open_capture(FLAGS.input)
     fps = FLAGS.fps or capture.get(cv2.CAP_PROP_FPS) or 30.0
     if FLAGS.output_video:
-      os.makedirs(os.path.dirname(os.path.abspath(FLAGS.output_video)), exist_ok=True)
+      output_dirs.make_dir(os.path.dirname(os.path.abspath(FLAGS.output_video)),
+                           '--output_video\'s folder')
       codec = 'MJPG' if FLAGS.output_video.lower().endswith('.avi') else 'mp4v'
       video = cv2.VideoWriter(FLAGS.output_video, cv2.VideoWriter_fourcc(*codec), fps,
                               (2 * width, height))
       if not video.isOpened():
         raise StreamError(f'--output_video={FLAGS.output_video}: OpenCV cannot write this '
                           'file (use .mp4 or .avi)')
-    if FLAGS.arrays_dir:
-      os.makedirs(FLAGS.arrays_dir, exist_ok=True)
     print(f'{"camera " if camera else ""}{FLAGS.input} -> {what}; {width}x{height}, batches of '
           f'up to {options.batch_size}', flush=True)
     # Trace and warm up before the clock starts (the first call builds the graph).
@@ -357,6 +405,8 @@ def main(argv):
         item.started = tic
       out = pipeline(np.stack([item.image for item in batch]))
       depth, disparity = out['depth'][..., 0], out['disparity'][..., 0]
+      for i, item in enumerate(batch):  # A broken model stops the stream with one line.
+        ensemble.check_finite_depth(depth[i], f'{item.index:06d}')
       stats.compute.append(time.perf_counter() - tic)
       stats.batches += 1
       writer.batches.put((batch, depth, disparity))
@@ -371,7 +421,7 @@ def main(argv):
   except KeyboardInterrupt:
     print('interrupted; finishing the frames in flight')
   except (StreamError, ensemble.EnsembleError, export_lib.ExportError, OpLibraryError,
-          config_lib.ConfigError, tflite_runner.TFLiteError) as e:
+          config_lib.ConfigError, tflite_runner.TFLiteError, output_dirs.OutputDirError) as e:
     app_flags.fail(str(e))
   except tf.errors.InvalidArgumentError as e:
     app_flags.fail(e.message.strip().splitlines()[0])
@@ -390,6 +440,12 @@ def main(argv):
   if stats.frames == 0:
     app_flags.fail(f'--input={FLAGS.input}: no frame could be read')
   report(stats, options.batch_size, camera)
+  if FLAGS.arrays_dir:
+    try:
+      output_dirs.write_record(FLAGS.arrays_dir, RECORD_NAME, 'stream', arrays_settings(options),
+                               complete=True, frames=stats.frames)
+    except output_dirs.OutputDirError as e:
+      app_flags.fail(str(e))
   if FLAGS.output_video:
     print(f'wrote {FLAGS.output_video} ({stats.frames} frames, {2 * width}x{height})')
 

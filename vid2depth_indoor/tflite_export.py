@@ -31,6 +31,7 @@ import tensorflow as tf
 
 from vid2depth_indoor import config as config_lib
 from vid2depth_indoor import export_lib
+from vid2depth_indoor import output_dirs
 from vid2depth_indoor.data import format as format_lib
 from vid2depth_indoor.tflite_runner import INPUT, QUANTIZATIONS, SIGNATURE
 
@@ -69,6 +70,10 @@ def check_options(tflite_path: str, quantization: str, representative_data: str 
   if os.path.isdir(tflite_path):
     raise TFLiteExportError(f'--tflite_path={tflite_path} is a directory; give a file name '
                             '(e.g. depth.tflite)')
+  try:
+    output_dirs.check_output_file(tflite_path, '--tflite_path')  # e.g. under a file
+  except output_dirs.OutputDirError as e:
+    raise TFLiteExportError(str(e)) from None
   if os.path.exists(tflite_path) and not overwrite:
     raise TFLiteExportError(f'{tflite_path} exists; remove it or pass --overwrite')
 
@@ -80,7 +85,6 @@ def representative_frames(source: str, width: int, height: int,
   Raises:
     TFLiteExportError: no images there, or one cannot be read.
   """
-  from PIL import Image  # pylint: disable=import-outside-toplevel
   if os.path.isdir(source):
     paths = sorted(p for p in glob.glob(os.path.join(source, '*'))
                    if os.path.splitext(p)[1].lower() in IMAGE_EXTENSIONS)
@@ -101,10 +105,9 @@ def representative_frames(source: str, width: int, height: int,
   frames = []
   for path in paths:
     try:
-      with Image.open(path) as im:
-        rgb = np.asarray(im.convert('RGB'))
-    except (OSError, ValueError) as e:
-      raise TFLiteExportError(f'{path}: cannot read this image ({e})') from e
+      rgb = format_lib.read_image(path)  # The one reader: as gen_data reads it.
+    except format_lib.FormatError as e:
+      raise TFLiteExportError(str(e)) from None
     frames.append(format_lib.resize_image(rgb, width, height))
   return np.stack(frames)
 

@@ -5,7 +5,8 @@
 
 Flags keep vid2depth's names; defaults come from vid2depth_indoor/config.py (INTERFACES.md).
 Rerunning with the same --checkpoint_dir resumes from its latest checkpoint. Ctrl-C saves a
-checkpoint first. A NaN/Inf loss stops the run, keeping the last good checkpoint.
+checkpoint first. A NaN/Inf loss term or gradient stops the run before the update is applied, and
+no checkpoint with a NaN/Inf variable is ever saved; the error names the last finite checkpoint.
 """
 
 import os

@@ -12,12 +12,14 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import glob
 import json
 import math
 import os
 import random
+import shutil
 import time
-from typing import Callable, Dict, Iterator, Optional
+from typing import Callable, Dict, Iterator, List, Optional
 
 import keras
 import numpy as np
@@ -25,6 +27,7 @@ import tensorflow as tf
 
 from vid2depth_indoor import config as config_lib
 from vid2depth_indoor import model as model_lib
+from vid2depth_indoor import output_dirs
 
 LogFn = Callable[[str], None]
 
@@ -38,7 +41,8 @@ class TrainingError(RuntimeError):
 
 
 class TrainingDivergedError(TrainingError):
-  """A loss term became NaN or Inf; nothing was saved after the last good checkpoint."""
+  """A loss term, gradient or variable became NaN or Inf (the message names the first and the
+  last finite checkpoint); no non-finite update was applied and nothing non-finite was saved."""
 
 
 @dataclasses.dataclass
@@ -180,6 +184,160 @@ def make_checkpoint(model: model_lib.Vid2DepthModel, optimizer, step: tf.Variabl
   return tf.train.Checkpoint(model=model, optimizer=optimizer, step=step)
 
 
+def first_non_finite_variable(variables) -> Optional[str]:
+  """The path of the first floating-point variable holding a NaN or Inf, or None."""
+  for v in variables:
+    value = np.asarray(v.numpy())
+    if value.dtype.kind == 'f' and not np.isfinite(value).all():
+      return v.path
+  return None
+
+
+def first_non_finite_tensor(path: str) -> Optional[str]:
+  """The name of the first floating-point tensor of a checkpoint file holding NaN or Inf."""
+  reader = tf.train.load_checkpoint(path)
+  for name, dtype in sorted(reader.get_variable_to_dtype_map().items()):
+    if dtype.is_floating and not np.all(np.isfinite(reader.get_tensor(name))):
+      return name
+  return None
+
+
+def last_finite_checkpoint(paths, verified: frozenset = frozenset()) -> Optional[str]:
+  """The newest of `paths` (oldest first, as CheckpointManager.checkpoints) whose every tensor is
+  finite; None if none is.
+
+  `verified` are paths known to be finite (saved by save_finite in this run): not re-read.
+  """
+  for path in reversed(list(paths)):
+    if path in verified:
+      return path
+    try:
+      if first_non_finite_tensor(path) is None:
+        return path
+    except (tf.errors.NotFoundError, tf.errors.DataLossError, ValueError):
+      continue
+  return None
+
+
+def save_finite(manager: tf.train.CheckpointManager, checkpoint_number: int, model, optimizer,
+                verified: set) -> str:
+  """manager.save, after checking every model and optimizer variable is finite.
+
+  Raises:
+    TrainingDivergedError: a variable is NaN or Inf; nothing is written. The message names the
+      variable and the last checkpoint that really is finite.
+  """
+  bad = first_non_finite_variable(list(model.variables) + list(optimizer.variables))
+  if bad is not None:
+    last_finite = last_finite_checkpoint(manager.checkpoints, frozenset(verified)) or '(none)'
+    raise TrainingDivergedError(
+        f'step {checkpoint_number}: variable {bad!r} is NaN/Inf; not saving a checkpoint. The '
+        f'last finite checkpoint is {last_finite}; lower --learning_rate or check the data, '
+        'then rerun to resume from it')
+  path = save_checkpoint(manager, checkpoint_number)
+  verified.add(path)
+  return path
+
+
+def remove_stale_temp_files(checkpoint_dir: str, started: float, log: LogFn) -> List[str]:
+  """Deletes `*_temp*` leftovers older than `started` in checkpoint_dir (and its best/).
+
+  TensorFlow writes a checkpoint into `model-N_temp/` and merges it into `model-N.*` at the end;
+  a save killed by SIGKILL or stopped by a full disk leaves that folder behind and no later
+  save removes it. Only entries last modified before this run started go: a newer one belongs
+  to a save in flight. Under distributed training only the chief may call this (a worker's save
+  in progress looks the same).
+
+  Returns:
+    The paths deleted.
+  """
+  removed = []
+  for folder in (checkpoint_dir, os.path.join(checkpoint_dir, 'best')):
+    for path in sorted(glob.glob(os.path.join(glob.escape(folder), '*_temp*'))):
+      try:
+        if os.lstat(path).st_mtime >= started:
+          continue
+        if os.path.isdir(path) and not os.path.islink(path):
+          shutil.rmtree(path)
+        else:
+          os.remove(path)
+      except OSError as e:
+        log(f'warning: cannot remove the stale checkpoint leftover {path} ({e.strerror})')
+        continue
+      removed.append(path)
+  if removed:
+    log(f'removed {len(removed)} stale checkpoint leftover{"s" if len(removed) > 1 else ""} of '
+        f'an interrupted save: {", ".join(os.path.basename(p) for p in removed)}')
+  return removed
+
+
+class CheckpointSaveError(TrainingError):
+  """A checkpoint could not be written (full disk, no permission); the message names the last
+  intact checkpoint."""
+
+
+def save_checkpoint(manager: tf.train.CheckpointManager, checkpoint_number: int) -> str:
+  """manager.save, with a full disk (OSError ENOSPC, or ResourceExhaustedError as TensorFlow
+  raises it) or a refused write as a one-line CheckpointSaveError naming the last intact
+  checkpoint; the failed save's partial files are removed."""
+  last_intact = manager.latest_checkpoint
+  try:
+    return manager.save(checkpoint_number=checkpoint_number)
+  except (OSError, tf.errors.ResourceExhaustedError, tf.errors.PermissionDeniedError) as e:
+    if isinstance(e, OSError):
+      reason = output_dirs.describe_os_error(e)
+    else:
+      reason = (e.message or type(e).__name__).strip().splitlines()[0]
+    prefix = os.path.join(manager.directory, f'model-{checkpoint_number}')
+    if prefix != last_intact and prefix not in manager.checkpoints:
+      for path in glob.glob(glob.escape(prefix) + '_temp*') + glob.glob(
+          glob.escape(prefix) + '.*'):  # Not referenced by the checkpoint state: garbage.
+        if os.path.isdir(path):
+          shutil.rmtree(path, ignore_errors=True)
+        else:
+          with contextlib.suppress(OSError):
+            os.remove(path)
+    raise CheckpointSaveError(
+        f'saving checkpoint {prefix} at step {checkpoint_number} failed ({reason}); training '
+        f'stopped. The last intact checkpoint is {last_intact or "(none)"}; free disk space, '
+        'then rerun the same command to resume from it') from None
+
+
+def data_read_error(error: tf.errors.OpError, data_config: config_lib.DataConfig, step: int,
+                    checkpoint: Optional[str], saved_now: bool) -> TrainingError:
+  """The one-line error for a batch the input pipeline could not read.
+
+  TensorFlow's message ('jpeg::Uncompress failed') names no file, so every strip of train.txt
+  is decode-checked again (reader.bad_strips, about 1 ms each) to name the failing ones.
+
+  Args:
+    error: what next(batches) raised.
+    data_config: the run's data config.
+    step: steps done.
+    checkpoint: the newest checkpoint (saved just before, if saved_now), or None.
+    saved_now: whether `checkpoint` was saved for this failure (steps were done in this run).
+  """
+  from vid2depth_indoor.data import reader  # pylint: disable=import-outside-toplevel
+  try:
+    bad = reader.bad_strips(data_config)
+  except (ValueError, OSError) as e:
+    what = str(e)
+  else:
+    if bad:
+      what = reader.describe_bad_strips(bad)
+    else:
+      what = (f'{(error.message or type(error).__name__).splitlines()[0]}; every strip in '
+              'train.txt decodes when read again (a file changed, or a transient read error)')
+  if saved_now:
+    kept = f'saved checkpoint {checkpoint} (step {step}) first'
+  else:
+    kept = f'no step was done in this run; the last checkpoint is {checkpoint or "(none)"}'
+  return TrainingError(
+      f'step {step + 1}: reading training data failed: {what}; {kept}. Rerun gen_data to '
+      'rewrite the strip (or delete its line from train.txt), then rerun the same command to '
+      'resume from the checkpoint')
+
+
 def restore_for_resume(checkpoint: tf.train.Checkpoint, model: model_lib.Vid2DepthModel,
                        path: str, log: LogFn) -> None:
   """Restores model, optimizer and step; a checkpoint without optimizer state (e.g. written by
@@ -236,7 +394,8 @@ def train(experiment: config_lib.ExperimentConfig, log: LogFn = print,
 
   Raises:
     TrainingError: bad configuration or data (one-line message).
-    TrainingDivergedError: a loss term became NaN or Inf.
+    TrainingDivergedError: a loss term, gradient or variable became NaN or Inf (or the
+      checkpoint to resume from holds one).
   """
   from vid2depth_indoor import validation  # pylint: disable=import-outside-toplevel
   from vid2depth_indoor.data import reader  # pylint: disable=import-outside-toplevel
@@ -245,7 +404,11 @@ def train(experiment: config_lib.ExperimentConfig, log: LogFn = print,
   if not t.checkpoint_dir:
     raise TrainingError('no checkpoint directory given (--checkpoint_dir)')
   checkpoint_dir = t.checkpoint_dir
-  os.makedirs(checkpoint_dir, exist_ok=True)
+  started = time.time()
+  try:
+    output_dirs.make_dir(checkpoint_dir, '--checkpoint_dir')  # e.g. under a file: one line
+  except output_dirs.OutputDirError as e:
+    raise TrainingError(str(e)) from None
   check_icp_available(experiment)
   try:
     steps_per_epoch = reader.steps_per_epoch(experiment.data)
@@ -263,7 +426,12 @@ def train(experiment: config_lib.ExperimentConfig, log: LogFn = print,
     except validation.ValidationError as e:
       raise TrainingError(str(e)) from e
   check_resume_config(experiment, checkpoint_dir, log)
-  config_lib.save_config(experiment, checkpoint_dir)
+  try:
+    config_lib.save_config(experiment, checkpoint_dir)
+  except OSError as e:
+    raise TrainingError(f'{checkpoint_dir}: cannot write {config_lib.CONFIG_FILENAME} '
+                        f'({output_dirs.describe_os_error(e)})') from None
+  remove_stale_temp_files(checkpoint_dir, started, log)
 
   set_seeds(t.seed)
   model = build_model(experiment)
@@ -276,6 +444,13 @@ def train(experiment: config_lib.ExperimentConfig, log: LogFn = print,
                                        checkpoint_name='model')
   if manager.latest_checkpoint:
     restore_for_resume(checkpoint, model, manager.latest_checkpoint, log)
+    bad = first_non_finite_variable(list(model.variables) + list(optimizer.variables))
+    if bad is not None:
+      last_finite = last_finite_checkpoint(manager.checkpoints) or '(none)'
+      raise TrainingDivergedError(
+          f'{manager.latest_checkpoint}: variable {bad!r} is NaN/Inf, so training cannot resume '
+          f'from it; the last finite checkpoint is {last_finite}: delete the later ones (or use '
+          'another --checkpoint_dir)')
     log(f'resuming from {manager.latest_checkpoint} at step {int(step.numpy())}')
   elif t.pretrained_ckpt:
     restore_pretrained(model, t.pretrained_ckpt, log)
@@ -284,7 +459,8 @@ def train(experiment: config_lib.ExperimentConfig, log: LogFn = print,
   # Reseed per start so that a resumed run does not replay the first run's batches.
   data_config = dataclasses.replace(experiment.data, seed=experiment.data.seed + start_step)
   try:
-    dataset = reader.make_dataset(data_config, num_scales=config_lib.NUM_SCALES, training=True)
+    dataset = reader.make_dataset(data_config, num_scales=config_lib.NUM_SCALES, training=True,
+                                  log=log)
     batches: Iterator = iter(dataset)
   except (ValueError, OSError) as e:
     raise TrainingError(str(e)) from e
@@ -307,6 +483,7 @@ def train(experiment: config_lib.ExperimentConfig, log: LogFn = print,
 
   last_terms: Dict[str, float] = {}
   last_saved = manager.latest_checkpoint
+  verified: set = set()  # Checkpoints this run saved after checking every variable is finite.
   timer_start = time.perf_counter()
   timed_steps = 0
   rate = float('nan')
@@ -315,20 +492,37 @@ def train(experiment: config_lib.ExperimentConfig, log: LogFn = print,
     while current < stop_at:
       try:
         batch = next(batches)
-      except tf.errors.InvalidArgumentError as e:
-        raise TrainingError(f'reading training data failed: {e.message.splitlines()[0]}') from e
-      terms, maps, outputs = train_step(batch)
+      except (tf.errors.InvalidArgumentError, tf.errors.NotFoundError,
+              tf.errors.DataLossError) as e:
+        # A strip damaged, truncated or removed since the decode check: keep the steps done, then
+        # name the file, which TensorFlow's decode error does not.
+        saved_now = current > start_step
+        if saved_now and os.path.join(manager.directory,
+                                      f'model-{current}') not in manager.checkpoints:
+          last_saved = save_finite(manager, current, model, optimizer, verified)
+        raise data_read_error(e, data_config, current, last_saved, saved_now) from e
+      terms, maps, outputs, gradients_finite = train_step(batch)
       step.assign_add(1)
       current += 1
       values = {name: float(v) for name, v in terms.items()}
       bad = [name for name, v in values.items() if not math.isfinite(v)]
-      if bad:
+      gradients_finite = gradients_finite.numpy()
+      if bad or not gradients_finite.all():
+        # train_step applied no update; name what went wrong and the last finite checkpoint.
+        last_finite = last_finite_checkpoint(manager.checkpoints, frozenset(verified)) or '(none)'
+        if bad:
+          what = (f'loss term{"s" if len(bad) > 1 else ""} {", ".join(repr(b) for b in bad)} '
+                  f'became {"/".join(sorted({str(values[b]) for b in bad}))}')
+        else:
+          names = [v.path for v, ok in zip(model.trainable_variables, gradients_finite)
+                   if not ok]
+          what = (f'the gradient of {names[0]!r} ({len(names)} of '
+                  f'{len(gradients_finite)} variables) became NaN/Inf while every loss term is '
+                  f'finite ({", ".join(f"{k} {v:.4g}" for k, v in values.items())})')
         raise TrainingDivergedError(
-            f'step {current}: loss term{"s" if len(bad) > 1 else ""} '
-            f'{", ".join(repr(b) for b in bad)} became '
-            f'{"/".join(sorted({str(values[b]) for b in bad}))}; stopped without saving. '
-            f'The last good checkpoint is {last_saved or "(none)"}; lower --learning_rate or '
-            'check the data, then rerun to resume from it')
+            f'step {current}: {what}; stopped before the update, without saving. The last '
+            f'finite checkpoint is {last_finite}; lower --learning_rate or check the data '
+            '(e.g. the intrinsics in its _cam.txt files), then rerun to resume from it')
       last_terms = values
       if current == start_step + 1:
         timer_start = time.perf_counter()  # The first step traces the graph: not timed.
@@ -344,16 +538,26 @@ def train(experiment: config_lib.ExperimentConfig, log: LogFn = print,
         write_summaries(writer, current, values, maps, outputs, batch['image_stack'],
                         rate if math.isfinite(rate) else 0.0)
       if validator is not None and validator.due(current, stop_at):
-        validator.validate(current)
+        try:
+          validator.validate(current)
+        except (OSError, tf.errors.ResourceExhaustedError) as e:
+          if not isinstance(e, OSError) and 'space' not in (e.message or '').lower():
+            raise  # Out of memory, not out of disk.
+          raise CheckpointSaveError(
+              f'validation at step {current} could not write its files ('
+              + (output_dirs.describe_os_error(e) if isinstance(e, OSError) else
+                 e.message.strip().splitlines()[0]) + '); training stopped. The last intact '
+              f'checkpoint is {manager.latest_checkpoint or "(none)"}; free disk space, then '
+              'rerun the same command to resume from it') from None
       if current % save_freq == 0 and current < stop_at:
-        last_saved = manager.save(checkpoint_number=current)
+        last_saved = save_finite(manager, current, model, optimizer, verified)
   except KeyboardInterrupt:
     log(f'interrupted at step {current}; saving a checkpoint before exiting')
     if current > start_step:
-      last_saved = manager.save(checkpoint_number=current)
+      last_saved = save_finite(manager, current, model, optimizer, verified)
     raise
   if current > start_step or manager.latest_checkpoint is None:
-    last_saved = manager.save(checkpoint_number=current)
+    last_saved = save_finite(manager, current, model, optimizer, verified)
 
   result = TrainResult(checkpoint_dir=checkpoint_dir, start_step=start_step, final_step=current,
                        last_checkpoint=last_saved, last_terms=last_terms,
@@ -366,7 +570,7 @@ def train(experiment: config_lib.ExperimentConfig, log: LogFn = print,
     log(f'batch-norm recalibrated over {used} batches: train-mode vs inference-mode disparity '
         f'differs by {100 * result.batch_norm_gap_before:.1f}% before, '
         f'{100 * result.batch_norm_gap_after:.1f}% after')
-    result.last_checkpoint = manager.save(checkpoint_number=current)
+    result.last_checkpoint = save_finite(manager, current, model, optimizer, verified)
   log(f'done at step {current}; checkpoint {result.last_checkpoint}')
   return result
 

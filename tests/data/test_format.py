@@ -98,13 +98,14 @@ def test_write_snippet_and_split_list_round_trip(tmp_path):
   assert data_format.read_split_list(path) == entries
 
 
-def test_read_image_matches_pil_on_real_frames(fr3_dir, seven_scenes_dir):
-  # The project decodes with OpenCV for speed; it must give PIL's pixels (PNG and JPEG).
+def test_read_image_matches_opencv_on_real_frames(fr3_dir, seven_scenes_dir):
+  # The one reader decodes with PIL (strict on damaged JPEGs); on intact real frames it gives
+  # the pixels of OpenCV's decoder, which gen_data used before (PNG and JPEG).
+  import cv2  # pylint: disable=import-outside-toplevel
   for path in (sorted((fr3_dir / 'rgb').glob('*.png'))[:2] +
                sorted((seven_scenes_dir / 'rgb').glob('*.jpg'))[:2]):
     ours = data_format.read_image(str(path))
-    with Image.open(path) as im:
-      ref = np.asarray(im.convert('RGB'))
+    ref = cv2.imdecode(np.fromfile(str(path), dtype=np.uint8), cv2.IMREAD_COLOR)[..., ::-1]
     np.testing.assert_array_equal(ours, ref, err_msg=str(path))
 
 

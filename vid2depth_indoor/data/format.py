@@ -12,7 +12,6 @@ import dataclasses
 import os
 from typing import List, Optional, Sequence, Tuple
 
-import cv2
 import numpy as np
 from PIL import Image
 
@@ -87,6 +86,48 @@ def intrinsics_matrix(fx: float, fy: float, cx: float, cy: float) -> np.ndarray:
   return np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]], dtype=np.float64)
 
 
+def check_intrinsics(intrinsics: np.ndarray, source: str, width: Optional[int] = None,
+                     height: Optional[int] = None, fix: str = '') -> np.ndarray:
+  """The one check of a camera matrix read from a file or a flag, before it enters geometry.
+
+  Every value finite, fx and fy positive and, given the image size, the principal point inside
+  the image: -0.5 <= cx <= W - 0.5 and -0.5 <= cy <= H - 0.5 (pixel (0, 0) is the centre of
+  the top-left pixel, so the image spans -0.5 .. W - 0.5). A NaN or a negative focal length
+  would otherwise mask every pixel of the loss, or turn the networks' weights into NaN, without
+  an error.
+
+  Args:
+    intrinsics: float [3, 3].
+    source: what it was read from (a file path or a flag), named first in the message.
+    width: image width W in pixels of the frames it describes, or None (no principal-point
+      check).
+    height: image height H, or None.
+    fix: what to do about it, appended to the message.
+
+  Returns:
+    float64 [3, 3], the checked matrix.
+
+  Raises:
+    FormatError: '<source>: <problem>; <fix>'.
+  """
+  k = np.asarray(intrinsics, dtype=np.float64)
+  fx, fy, cx, cy = (k[0, 0], k[1, 1], k[0, 2], k[1, 2]) if k.shape == (3, 3) else (0,) * 4
+  problem = None
+  if k.shape != (3, 3):
+    problem = f'expected a 3x3 camera matrix, got shape {k.shape}'
+  elif not np.all(np.isfinite(k)):
+    problem = f'the camera matrix has non-finite values (fx {fx}, fy {fy}, cx {cx}, cy {cy})'
+  elif fx <= 0 or fy <= 0:
+    problem = f'focal lengths must be positive, got fx {fx}, fy {fy}'
+  elif width is not None and height is not None and not (
+      -0.5 <= cx <= width - 0.5 and -0.5 <= cy <= height - 0.5):
+    problem = (f'principal point (cx {cx}, cy {cy}) lies outside the {width}x{height} image '
+               f'(-0.5 .. {width - 0.5}, -0.5 .. {height - 0.5})')
+  if problem:
+    raise FormatError(f'{source}: {problem}' + (f'; {fix}' if fix else ''))
+  return k
+
+
 # ----------------------------------------------------------------------------------------------
 # Reading source images.
 
@@ -128,25 +169,53 @@ def check_image_file(path: str) -> Optional[str]:
   return 'not a PNG or JPEG file'
 
 
-def read_image(path: str) -> np.ndarray:
-  """Decodes a PNG or JPEG as uint8 RGB [H, W, 3] (alpha dropped, grey expanded).
+# PIL modes holding more than 8 bits per sample; read_image keeps their top 8 bits (v >> 8).
+_WIDE_GREY_MODES = ('I;16', 'I;16L', 'I;16B', 'I;16N', 'I')
 
-  OpenCV decodes faster than PIL and, for PNG (lossless) and the libjpeg build shipped with
-  opencv-python, gives identical pixels (tests/data/test_format.py checks this on real frames).
+
+def read_image(path: str) -> np.ndarray:
+  """The project's one colour-image reader: any file PIL decodes as uint8 RGB [H, W, 3].
+
+  Every program that reads colour images from files uses it (gen_data, ELWF, evaluation,
+  validation, egomotion prediction, TFLite calibration, the scripts), so a frame is the same
+  array wherever it is read. Conversion, per PIL mode:
+    - 8-bit grey ('L', '1'): the value in all three channels.
+    - 16-bit grey ('I;16*', 'I'): the top 8 bits, v >> 8 (65535 -> 255, 32768 -> 128,
+      32767 -> 127), in all three channels. 16-bit RGB(A) PNGs PIL itself reduces the same way.
+      (PIL's own convert('RGB') clips them to 255: a white image.)
+    - RGBA, LA, PA: alpha dropped, not composited; palette ('P'): the palette's colours;
+      CMYK, YCbCr and the like: PIL's conversion to RGB.
+  The stored pixel grid is returned: an EXIF orientation tag is not applied (the header size,
+  the camera intrinsics and TensorFlow's decode_jpeg all refer to the stored grid).
+
+  The whole image is decoded here, and damage anywhere in it is an error: PIL stops where
+  libjpeg or zlib report corrupt data, as TensorFlow's decoder does (OpenCV, used before,
+  returned such JPEGs as partly garbled images without a word).
 
   Raises:
-    FormatError: the file is missing or cannot be decoded.
+    FormatError: '<path>: ...' when the file is missing, unreadable, not an image, damaged, or
+      of a mode with no RGB meaning here (float 'F').
   """
   try:
-    data = np.fromfile(path, dtype=np.uint8)
-  except OSError as e:
-    raise FormatError(f'{path}: cannot read image ({e})') from e
-  image = cv2.imdecode(data, cv2.IMREAD_COLOR) if data.size else None
-  if image is None:
-    raise FormatError(f'{path}: cannot decode image (truncated or not PNG/JPEG)')
-  # BGR -> RGB in numpy: cv2.cvtColor may start OpenCV's thread pool, which deadlocks any
-  # process later forked from this one (gen_data's workers).
-  return np.ascontiguousarray(image[..., ::-1])
+    with Image.open(path) as im:
+      im.load()
+      mode = im.mode
+      if mode in _WIDE_GREY_MODES:
+        data = np.asarray(im)
+      elif mode != 'F':
+        data = np.asarray(im if mode == 'RGB' else im.convert('RGB'))
+  except FileNotFoundError:
+    raise FormatError(f'{path}: no such image file') from None
+  except (OSError, ValueError, SyntaxError, Image.DecompressionBombError) as e:
+    raise FormatError(f'{path}: cannot decode this image ({e}); the file is damaged or not '
+                      'an image') from None
+  if mode == 'F':
+    raise FormatError(f'{path}: floating-point image (PIL mode F) is not a colour image; save '
+                      'it as an 8- or 16-bit PNG or as a JPEG')
+  if mode in _WIDE_GREY_MODES:
+    grey = (np.clip(data.astype(np.int64), 0, 65535) >> 8).astype(np.uint8)
+    return np.repeat(grey[..., None], 3, axis=2)
+  return np.ascontiguousarray(data)
 
 
 def image_size(path: str) -> Tuple[int, int]:
@@ -232,14 +301,20 @@ def parse_cam_line(text: str, path: str = '<cam>') -> np.ndarray:
   return np.array(values, dtype=np.float64).reshape(3, 3)
 
 
-def read_cam_file(path: str) -> np.ndarray:
-  """Reads `<frame_id>_cam.txt` as float64 [3, 3]; FormatError naming the file if bad."""
+def read_cam_file(path: str, width: Optional[int] = None,
+                  height: Optional[int] = None) -> np.ndarray:
+  """Reads `<frame_id>_cam.txt` as float64 [3, 3]; FormatError naming the file if bad.
+
+  The matrix is checked (check_intrinsics): finite, positive focal lengths and, given the frame
+  size width x height, the principal point inside the frame.
+  """
   try:
     with open(path) as f:
       text = f.read()
   except OSError as e:
     raise FormatError(f'{path}: cannot read camera file ({e}); regenerate with gen_data') from e
-  return parse_cam_line(text, path)
+  return check_intrinsics(parse_cam_line(text, path), path, width, height,
+                          fix='regenerate the data with gen_data and valid --intrinsics')
 
 
 def snippet_paths(data_dir: str, folder: str, frame_id: str) -> Tuple[str, str]:

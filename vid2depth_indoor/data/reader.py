@@ -12,12 +12,18 @@ the same config give the same batches. training=False: one pass in train.txt ord
 augmentation (the flip, a property of the model being trained, still applies), the last
 partial batch kept.
 
-Camera files are parsed and every strip's size is checked (JPEG headers only) when the dataset
-is built, so a bad data_dir fails at once with one line naming the file, not mid-training.
+Camera files are parsed and every strip's size is checked (JPEG headers) when the dataset is
+built, then every strip is decoded once with the training decoder (tf.io.decode_jpeg, in
+parallel: about 1 ms per 960x192 strip per core), so a bad data_dir, or a strip damaged inside
+an intact JPEG frame, fails at once with one line naming the file, not mid-training.
+bad_strips() re-runs that decode check: the training loop uses it to name the file when a strip
+becomes undecodable during training.
 """
 
 import os
-from typing import List, Tuple
+import re
+import time
+from typing import Callable, List, Optional, Sequence, Tuple
 
 import numpy as np
 from PIL import Image
@@ -57,15 +63,20 @@ def steps_per_epoch(config: DataConfig) -> int:
   return len(_read_entries(config)) // config.batch_size
 
 
-def load_examples(config: DataConfig) -> Tuple[List[str], np.ndarray]:
-  """Strip paths and their intrinsics, checked against the config.
+def load_examples(config: DataConfig, log: Optional[Callable[[str], None]] = None
+                  ) -> Tuple[List[str], np.ndarray]:
+  """Strip paths and their intrinsics, checked against the config; every strip decoded once.
+
+  Args:
+    config: data location and sizes.
+    log: where the decode check's progress line goes (None: silent).
 
   Returns:
     (jpg paths [N], float32 [N, 3, 3]).
 
   Raises:
-    DataError: missing or empty train.txt, a missing or malformed file, or a strip whose size
-      is not (img_height, seq_length * img_width).
+    DataError: missing or empty train.txt, a missing or malformed file, a strip whose size
+      is not (img_height, seq_length * img_width), or one that does not decode.
   """
   entries = _read_entries(config)
   want = (config.seq_length * config.img_width, config.img_height)
@@ -75,8 +86,7 @@ def load_examples(config: DataConfig) -> Tuple[List[str], np.ndarray]:
     try:
       with Image.open(jpg) as im:
         size = im.size
-      cams.append(data_format.read_cam_file(cam))
-    except (OSError, data_format.FormatError) as e:
+    except OSError as e:
       raise DataError(f'{jpg}: cannot read this snippet ({e}); rerun gen_data') from None
     if size != want:
       raise DataError(
@@ -84,23 +94,111 @@ def load_examples(config: DataConfig) -> Tuple[List[str], np.ndarray]:
           f'(seq_length={config.seq_length} x img_width={config.img_width}, '
           f'img_height={config.img_height}); pass matching --img_height/--img_width/'
           '--seq_length or regenerate the data with gen_data')
+    try:  # Checked here, where it is read: a NaN K would silently mask every pixel.
+      cams.append(data_format.read_cam_file(cam, config.img_width, config.img_height))
+    except data_format.FormatError as e:
+      raise DataError(f'{jpg}: cannot read this snippet ({e}); rerun gen_data') from None
     paths.append(jpg)
+  _check_strips_decode(paths, config, log)
   return paths, np.stack(cams).astype(np.float32)
 
 
-def _decode(path: tf.Tensor, intrinsics: tf.Tensor, height: int, strip_width: int):
+def _decode_strip(path: tf.Tensor, height: int, strip_width: int) -> tf.Tensor:
+  """uint8 [height, strip_width, 3]: the training decoder (and the decode checks' one)."""
   image = tf.io.decode_jpeg(tf.io.read_file(path), channels=3)
-  return tf.ensure_shape(image, [height, strip_width, 3]), intrinsics
+  return tf.ensure_shape(image, [height, strip_width, 3])
+
+
+def _decode(path: tf.Tensor, intrinsics: tf.Tensor, height: int, strip_width: int):
+  return _decode_strip(path, height, strip_width), intrinsics
+
+
+def undecodable_strips(paths: Sequence[str], height: int, strip_width: int
+                       ) -> List[Tuple[str, str]]:
+  """(path, reason) of every strip the training decoder rejects, in the order given.
+
+  A full decode (a JPEG damaged in the middle has an intact header and end marker), in
+  parallel through tf.data; the failing elements are dropped there and found by their index,
+  then decoded once more, eagerly, for TensorFlow's reason.
+  """
+  if not paths:
+    return []
+  ds = tf.data.Dataset.from_tensor_slices(tf.constant(list(paths))).enumerate()
+  # A pixel of each, not its shape: the static shape would let the decode be optimised away.
+  ds = ds.map(lambda i, p: (i, _decode_strip(p, height, strip_width)[0, 0, 0]),
+              num_parallel_calls=tf.data.AUTOTUNE, deterministic=False)
+  decoded = set()
+  for indices, _ in ds.ignore_errors().batch(256).as_numpy_iterator():
+    decoded.update(int(i) for i in indices)
+  bad = []
+  for i, path in enumerate(paths):
+    if i in decoded:
+      continue
+    try:
+      _decode_strip(tf.constant(path), height, strip_width)
+      reason = 'decoding failed once, then succeeded (a transient read error?)'
+    except tf.errors.OpError as e:
+      reason = _op_error_text(e)
+    bad.append((path, reason))
+  return bad
+
+
+def _op_error_text(error: tf.errors.OpError) -> str:
+  """TensorFlow's message without its '{{function_node ...}}' prefix and '[Op:...]' suffix."""
+  text = (error.message or type(error).__name__).splitlines()[0]
+  text = re.sub(r'\{\{function_node [^}]*\}\}\s*', '', text)
+  return re.sub(r'\s*\[Op:\w+\]$', '', text).strip() or type(error).__name__
+
+
+def describe_bad_strips(bad: Sequence[Tuple[str, str]]) -> str:
+  """One line naming the first bad strip, its reason, and how many more there are."""
+  path, reason = bad[0]
+  more = f' ({len(bad) - 1} more undecodable, e.g. {bad[1][0]})' if len(bad) > 1 else ''
+  return f'{path}: this strip does not decode ({reason}){more}'
+
+
+def bad_strips(config: DataConfig) -> List[Tuple[str, str]]:
+  """Decode-checks every strip listed in train.txt again: (path, reason) of those that fail.
+
+  For naming the file after the training pipeline failed to read a batch.
+
+  Raises:
+    DataError: train.txt itself is missing or empty.
+  """
+  paths = [data_format.snippet_paths(config.data_dir, folder, frame_id)[0]
+           for folder, frame_id in _read_entries(config)]
+  return undecodable_strips(paths, config.img_height, config.seq_length * config.img_width)
+
+
+def _check_strips_decode(paths: Sequence[str], config: DataConfig,
+                         log: Optional[Callable[[str], None]]) -> None:
+  """Decodes every strip once (cheap next to training: ~1 ms each); DataError on the first bad.
+
+  A full decode rather than a flag to skip it: at ~1 ms per 960x192 strip per core, even
+  100,000 snippets take under two minutes, against hours of training that a damaged strip
+  would otherwise stop at its first batch.
+  """
+  start = time.perf_counter()
+  if log is not None:
+    log(f'decoding all {len(paths)} training strips once to check them ...')
+  bad = undecodable_strips(paths, config.img_height, config.seq_length * config.img_width)
+  if bad:
+    raise DataError(describe_bad_strips(bad) + '; rerun gen_data to rewrite it, or delete its '
+                    f'line from {_list_path(config)}')
+  if log is not None:
+    log(f'all {len(paths)} training strips decode ({time.perf_counter() - start:.1f} s)')
 
 
 def make_dataset(config: DataConfig, num_scales: int = NUM_SCALES,
-                 training: bool = True) -> tf.data.Dataset:
+                 training: bool = True,
+                 log: Optional[Callable[[str], None]] = None) -> tf.data.Dataset:
   """The tf.data pipeline over `<data_dir>/train.txt`.
 
   Args:
     config: data location, sizes, batch size, augmentation and seed.
     num_scales: scales of the intrinsics pyramid.
     training: shuffle, repeat and augment (True), or one ordered pass without augmentation.
+    log: where the decode check's progress lines go (None: silent).
 
   Returns:
     A dataset of {'image_stack': float32 [B, H, W, 3S], 'intrinsics': float32
@@ -109,7 +207,7 @@ def make_dataset(config: DataConfig, num_scales: int = NUM_SCALES,
   Raises:
     DataError: see load_examples; also fewer snippets than one training batch.
   """
-  paths, cams = load_examples(config)
+  paths, cams = load_examples(config, log)
   count = len(paths)
   if training and count < config.batch_size:
     raise DataError(f'{_list_path(config)}: {count} snippets, fewer than batch_size='

@@ -27,6 +27,7 @@ from typing import Any, Callable, Dict, List, Optional, Sequence
 import numpy as np
 
 from vid2depth_indoor import config as config_lib
+from vid2depth_indoor import output_dirs
 from vid2depth_indoor.data import format as format_lib
 from vid2depth_indoor.evaluation import rgbd
 
@@ -133,6 +134,9 @@ def existing_predictions(output_dir: str) -> List[str]:
     PredictionError: output_dir exists and is not a folder.
   """
   if not os.path.exists(output_dir):
+    problem = output_dirs.path_problem(output_dir)  # e.g. under a file: one line, no traceback
+    if problem:
+      raise PredictionError(f'--output_dir={output_dir}: cannot create this folder: {problem}')
     return []
   if not os.path.isdir(output_dir):
     raise PredictionError(f'--output_dir={output_dir}: exists and is not a folder')
@@ -150,7 +154,10 @@ def prepare_output_dir(output_dir: str, overwrite: bool) -> None:
     raise PredictionError(f'--output_dir={output_dir}: already holds {len(old)} prediction '
                           'files; pass --overwrite to replace them, or choose a new folder '
                           '(mixed runs would be evaluated together)')
-  os.makedirs(output_dir, exist_ok=True)
+  try:
+    output_dirs.make_dir(output_dir, '--output_dir')
+  except output_dirs.OutputDirError as e:
+    raise PredictionError(str(e)) from None
   for name in old:
     os.remove(os.path.join(output_dir, name))
 

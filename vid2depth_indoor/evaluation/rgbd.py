@@ -19,7 +19,6 @@ import os
 from typing import List, Optional, Tuple
 
 import numpy as np
-from PIL import Image
 
 from vid2depth_indoor.data import format as data_format
 
@@ -52,18 +51,14 @@ class EvalFrame:
     return data_format.read_depth_png(self.depth_path, depth_scale)
 
   def load_rgb(self) -> np.ndarray:
-    """The colour image (for previews): uint8 [H, W, 3].
+    """The colour image (model input and previews): uint8 [H, W, 3], as format.read_image.
 
     Raises:
       FormatError: no rgb path, or the image is missing or unreadable.
     """
     if self.rgb_path is None:
       raise FormatError(f'frame {self.timestamp}: no colour image in the frame list')
-    try:
-      with Image.open(self.rgb_path) as image:
-        return np.asarray(image.convert('RGB'))
-    except (OSError, ValueError) as e:
-      raise FormatError(f'{self.rgb_path}: cannot read the colour image ({e})') from e
+    return data_format.read_image(self.rgb_path)  # The one reader: as gen_data reads it.
 
 
 def _join(dataset_dir: str, path: Optional[str]) -> Optional[str]:
