@@ -20,6 +20,7 @@ from tests.conftest import REPO_ROOT
 from tests.gen_data import fakes
 from tests.test_ensemble import fake_member_dir
 from tests.test_train import make_experiment
+from vid2depth_indoor import checkpoints
 from vid2depth_indoor import config as config_lib
 from vid2depth_indoor import model as model_lib
 from vid2depth_indoor import train_lib
@@ -167,7 +168,7 @@ def test_nan_gradient_stops_before_update_naming_variable_and_last_finite_checkp
   stored = tf.train.load_checkpoint(latest)
   assert int(stored.get_tensor('optimizer/_iterations/.ATTRIBUTES/VARIABLE_VALUE')) == 2
   for path in tf.train.get_checkpoint_state(run_dir).all_model_checkpoint_paths:
-    assert train_lib.first_non_finite_tensor(path) is None, path
+    assert checkpoints.first_non_finite_tensor(path) is None, path
 
 
 def test_save_refuses_non_finite_variables(synthetic_data_dir, tmp_path):

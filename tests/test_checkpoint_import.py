@@ -22,6 +22,7 @@ import tensorflow as tf
 
 from tests import reference_tf1_nets as ref
 from vid2depth_indoor import checkpoint_import
+from vid2depth_indoor import checkpoints
 from vid2depth_indoor import config as config_lib
 from vid2depth_indoor.networks import DepthNet, EgomotionNet, tf1_variable_map
 
@@ -382,13 +383,12 @@ def test_import_checkpoint_needs_the_networks_asked_for(depth_only_checkpoint,
     checkpoint_import.import_checkpoint(depth_only_checkpoint, str(tmp_path / 'b'), 100, 192,
                                         networks='depth', log=lambda _: None)
 
-  from vid2depth_indoor import train_lib  # pylint: disable=import-outside-toplevel
   lines = []
   result = checkpoint_import.import_checkpoint(depth_only_checkpoint, str(tmp_path / 'c'), 64,
                                                192, networks='depth', log=lines.append)
   assert result.batch_norm == 'batch_stats' and result.report.networks == ('depth',)
   assert any('egomotion network was NOT imported' in line for line in lines)
-  model, experiment, _ = train_lib.load_trained_model(str(tmp_path / 'c'))
+  model, experiment, _ = checkpoints.load_trained_model(str(tmp_path / 'c'))
   assert experiment.data.seq_length == 3 and experiment.export.batch_norm == 'batch_stats'
   _assert_depth_matches(model.depth_net, depth_only_variables, _images(6, 64, 192, 3),
                         'inference')
@@ -411,7 +411,6 @@ def _run_program(args, module=False):
 @pytest.mark.parametrize('batch_norm', ['batch_stats', 'inference'])
 def test_program_writes_a_restorable_checkpoint(full_checkpoint, full_variables, tmp_path,
                                                 batch_norm):
-  from vid2depth_indoor import train_lib  # pylint: disable=import-outside-toplevel
   output_dir = tmp_path / 'imported'
   args = [f'--checkpoint={full_checkpoint}', f'--output_dir={output_dir}',
           '--img_height=64', '--img_width=192']
@@ -421,7 +420,7 @@ def test_program_writes_a_restorable_checkpoint(full_checkpoint, full_variables,
   assert result.returncode == 0, result.stderr[-3000:]
   assert f'batch norm mode of the imported model: {batch_norm}' in result.stdout
 
-  model, experiment, path = train_lib.load_trained_model(str(output_dir))
+  model, experiment, path = checkpoints.load_trained_model(str(output_dir))
   assert os.path.basename(path) == f'model-{GLOBAL_STEP}'
   assert (experiment.data.img_height, experiment.data.img_width) == (64, 192)
   assert experiment.data.seq_length == 3 and experiment.export.batch_norm == batch_norm

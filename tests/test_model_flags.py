@@ -9,6 +9,7 @@ import pytest
 import tensorflow as tf
 
 from tests.test_train import make_experiment
+from vid2depth_indoor import checkpoints
 from vid2depth_indoor import config as config_lib
 from vid2depth_indoor import export_lib
 from vid2depth_indoor import model as model_lib
@@ -29,7 +30,7 @@ def test_levers_survive_training_checkpoint_and_export(synthetic_data_dir, tmp_p
   assert 0.0 <= result.last_terms[total.AUTOMASK_SHARE] <= 1.0
 
   # The checkpoint directory's config.json rebuilds the networks with the same settings.
-  model, restored, _ = train_lib.load_trained_model(str(run_dir))
+  model, restored, _ = checkpoints.load_trained_model(str(run_dir))
   assert restored == experiment
   assert model.depth_net.disp_scaling == 2.0
   layers = (model_lib.batch_norm_layers(model.depth_net)

@@ -15,6 +15,7 @@ import tensorflow as tf
 
 from tests.evaluation import fake_test_set
 from tests.test_train import make_experiment
+from vid2depth_indoor import checkpoints
 from vid2depth_indoor import config as config_lib
 from vid2depth_indoor import train_lib
 from vid2depth_indoor import validation
@@ -125,7 +126,7 @@ def test_best_checkpoint_loads_and_scores_the_best_of_the_history(val_run, val_l
   history = validation.read_history(str(run_dir / validation.HISTORY_FILENAME))
   best = validation.best_row(history)
   best_dir = run_dir / validation.BEST_DIRNAME
-  model, loaded, path = train_lib.load_trained_model(str(best_dir))
+  model, loaded, path = checkpoints.load_trained_model(str(best_dir))
   assert path.endswith(f'model-{best.step}')
   assert loaded.data == experiment.data
 

@@ -27,7 +27,9 @@ from typing import Callable, Dict, List, Mapping, Optional, Sequence, Tuple
 import numpy as np
 import tensorflow as tf
 
+from vid2depth_indoor import checkpoints
 from vid2depth_indoor import config as config_lib
+from vid2depth_indoor import export_lib
 from vid2depth_indoor.networks import tf1_variable_map
 
 LogFn = Callable[[str], None]
@@ -227,7 +229,7 @@ def inspect_checkpoint(path: str) -> CheckpointContents:
   if not networks:
     sample = ', '.join(sorted(shapes)[:5]) or 'nothing'
     hint = (' It looks like one of our own (TF2) checkpoints: restore it with '
-            'train_lib.load_trained_model or pass it as --pretrained_ckpt.'
+            'checkpoints.load_trained_model or pass it as --pretrained_ckpt.'
             if '_CHECKPOINTABLE_OBJECT_GRAPH' in shapes else '')
     raise CheckpointImportError(
         f'{path}: no vid2depth variables ({DEPTH_SCOPE}..., {EGOMOTION_SCOPE}...) in this '
@@ -442,7 +444,7 @@ def import_checkpoint(path: str, output_dir: str, img_height: int, img_width: in
   """Converts an original vid2depth checkpoint into one of ours (plus config.json).
 
   Writes <output_dir>/model-<global_step> (a tf.train.Checkpoint of the model and the step
-  counter; restore it with train_lib.load_trained_model, or fine-tune from it with
+  counter; restore it with checkpoints.load_trained_model, or fine-tune from it with
   --pretrained_ckpt=<output_dir>), config.json (image size, seq_length, legacy_mode and the
   batch-norm mode under export.batch_norm), import_report.json (provenance), and with
   export_savedmodel a SavedModel in <output_dir>/savedmodel.
@@ -508,8 +510,7 @@ def import_checkpoint(path: str, output_dir: str, img_height: int, img_width: in
       export=config_lib.ExportConfig(batch_norm=batch_norm))
   log(f'batch norm mode of the imported model: {_BATCH_NORM_EXPLAINED[batch_norm]}')
 
-  from vid2depth_indoor import train_lib  # pylint: disable=import-outside-toplevel
-  model = train_lib.build_model(experiment)
+  model = checkpoints.build_model(experiment)
   report = load_into_networks(
       contents.path, depth_net=model.depth_net if 'depth' in wanted else None,
       egomotion_net=model.egomotion_net if 'egomotion' in wanted else None, log=log)
@@ -551,11 +552,6 @@ def _export_savedmodel(model, experiment: config_lib.ExperimentConfig, output_di
   """Exports the imported model through export_lib into <output_dir>/savedmodel."""
   later = (f'export it later with vid2depth_indoor/export.py --checkpoint_dir={output_dir} '
            f'--export_dir=<dir> --batch_norm={experiment.export.batch_norm}')
-  try:
-    from vid2depth_indoor import export_lib  # pylint: disable=import-outside-toplevel
-  except ImportError as e:
-    raise CheckpointImportError(f'the checkpoint was written to {output_dir}, but no '
-                                f'SavedModel: export_lib is not available ({e}); {later}') from e
   export_dir = os.path.join(output_dir, SAVEDMODEL_SUBDIR)
   try:
     export_lib.export_saved_model(model, experiment, export_dir,

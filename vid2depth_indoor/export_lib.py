@@ -39,10 +39,14 @@ import keras
 import numpy as np
 import tensorflow as tf
 from google.protobuf import message
+from tensorflow.core.protobuf import saved_model_pb2
 
+from vid2depth_indoor import checkpoints
 from vid2depth_indoor import config as config_lib
 from vid2depth_indoor import output_dirs
 from vid2depth_indoor import tflite_runner
+from vid2depth_indoor.networks import layers as layers_lib
+from vid2depth_indoor.ops import filters
 
 DEPTH_SIGNATURE = 'depth'
 EGOMOTION_SIGNATURE = 'egomotion'
@@ -279,8 +283,6 @@ class _FrozenNetwork:
   """
 
   def __init__(self, net, batch_norm: str, fold: bool, dtype: tf.DType):
-    # pylint: disable-next=import-outside-toplevel
-    from vid2depth_indoor.networks import layers as layers_lib
     self._call = type(net).call
     self.name = net.name
     self.compute_dtype = dtype.name
@@ -534,16 +536,15 @@ def load_checkpoint(checkpoint_dir: str, **options) -> tuple:
   Raises:
     ExportError: no usable checkpoint or bad options.
   """
-  from vid2depth_indoor import train_lib  # pylint: disable=import-outside-toplevel
   try:
-    model, experiment, path = train_lib.load_trained_model(checkpoint_dir)
-  except train_lib.TrainingError as e:
+    model, experiment, path = checkpoints.load_trained_model(checkpoint_dir)
+  except checkpoints.TrainingError as e:  # The same class as train_lib.TrainingError.
     raise ExportError(str(e)) from e
-  bad = train_lib.first_non_finite_variable(model.variables)
+  bad = checkpoints.first_non_finite_variable(model.variables)
   if bad is not None:  # A diverged run: its depth would be NaN for every pixel.
     state = tf.train.get_checkpoint_state(checkpoint_dir)
     earlier = [p for p in (state.all_model_checkpoint_paths if state else []) if p != path]
-    finite = train_lib.last_finite_checkpoint(earlier)
+    finite = checkpoints.last_finite_checkpoint(earlier)
     raise ExportError(f'{path}: variable {bad!r} is NaN/Inf; refusing to export it (the run '
                       'diverged); ' + (f'the last finite checkpoint is {finite}: delete the later '
                                        'ones or retrain from it' if finite else
@@ -561,7 +562,6 @@ def load_checkpoint(checkpoint_dir: str, **options) -> tuple:
 
 
 def _saved_model_proto(export_dir: str):
-  from tensorflow.core.protobuf import saved_model_pb2  # pylint: disable=import-outside-toplevel
   proto = saved_model_pb2.SavedModel()
   with open(os.path.join(export_dir, 'saved_model.pb'), 'rb') as f:
     proto.ParseFromString(f.read())
@@ -644,7 +644,6 @@ def load_saved_model(export_dir: str):
   """
   read_config(export_dir)  # Clear error for a wrong folder before TensorFlow's.
   if MEDIAN_OP in op_types(export_dir):
-    from vid2depth_indoor.ops import filters  # pylint: disable=import-outside-toplevel
     filters.load_filters_library()
   return tf.saved_model.load(export_dir)
 

@@ -21,13 +21,17 @@ import shutil
 import time
 from typing import Callable, Dict, Iterator, List, Optional
 
-import keras
 import numpy as np
 import tensorflow as tf
 
+from vid2depth_indoor import checkpoint_import
+from vid2depth_indoor import checkpoints
 from vid2depth_indoor import config as config_lib
 from vid2depth_indoor import model as model_lib
 from vid2depth_indoor import output_dirs
+from vid2depth_indoor import validation
+from vid2depth_indoor.data import reader
+from vid2depth_indoor.ops import icp
 
 LogFn = Callable[[str], None]
 
@@ -36,8 +40,11 @@ _SHAPE_FIELDS = (('data', 'img_height'), ('data', 'img_width'), ('data', 'seq_le
                  ('model', 'legacy_mode'))
 
 
-class TrainingError(RuntimeError):
-  """Training cannot start or had to stop (the message says why and what to do)."""
+# Defined in checkpoints.py (load_trained_model raises it); train() raises it too, and train.py
+# and the tests catch it as train_lib.TrainingError. build_model is re-exported for the many
+# scripts and tests that build a model through train_lib.
+TrainingError = checkpoints.TrainingError
+build_model = checkpoints.build_model
 
 
 class TrainingDivergedError(TrainingError):
@@ -58,22 +65,6 @@ class TrainResult:
   batch_norm_gap_after: Optional[float] = None
 
 
-@contextlib.contextmanager
-def precision_policy(precision: str):
-  """Sets Keras' global dtype policy while the networks are built (then restores it).
-
-  Under 'mixed_bfloat16' only layers built inside the block compute in bfloat16; their
-  variables stay float32 and the networks cast their outputs to float32, so the geometry, the
-  sampler, the losses and the ICP inputs stay float32.
-  """
-  previous = keras.config.dtype_policy()
-  keras.config.set_dtype_policy('mixed_bfloat16' if precision == 'mixed_bfloat16' else 'float32')
-  try:
-    yield
-  finally:
-    keras.config.set_dtype_policy(previous)
-
-
 def set_seeds(seed: int) -> None:
   """vid2depth seeds TF, NumPy and Python's random with the same number (8964)."""
   random.seed(seed)
@@ -81,20 +72,11 @@ def set_seeds(seed: int) -> None:
   tf.random.set_seed(seed)
 
 
-def build_model(experiment: config_lib.ExperimentConfig) -> model_lib.Vid2DepthModel:
-  """Builds both networks (all variables created) under the experiment's precision."""
-  with precision_policy(experiment.model.precision):
-    model = model_lib.Vid2DepthModel(experiment)
-    model.build_networks()
-  return model
-
-
 def check_icp_available(experiment: config_lib.ExperimentConfig) -> None:
   """With icp_weight > 0 the 3D loss needs the compiled ICP op: fail at start-up, not mid-run."""
   if experiment.loss.icp_weight <= 0:
     return
   try:
-    from vid2depth_indoor.ops import icp  # pylint: disable=import-outside-toplevel
     icp.icp_library()
   except ImportError as e:
     raise TrainingError(f'--icp_weight={experiment.loss.icp_weight} needs the ICP op: {e} '
@@ -184,41 +166,6 @@ def make_checkpoint(model: model_lib.Vid2DepthModel, optimizer, step: tf.Variabl
   return tf.train.Checkpoint(model=model, optimizer=optimizer, step=step)
 
 
-def first_non_finite_variable(variables) -> Optional[str]:
-  """The path of the first floating-point variable holding a NaN or Inf, or None."""
-  for v in variables:
-    value = np.asarray(v.numpy())
-    if value.dtype.kind == 'f' and not np.isfinite(value).all():
-      return v.path
-  return None
-
-
-def first_non_finite_tensor(path: str) -> Optional[str]:
-  """The name of the first floating-point tensor of a checkpoint file holding NaN or Inf."""
-  reader = tf.train.load_checkpoint(path)
-  for name, dtype in sorted(reader.get_variable_to_dtype_map().items()):
-    if dtype.is_floating and not np.all(np.isfinite(reader.get_tensor(name))):
-      return name
-  return None
-
-
-def last_finite_checkpoint(paths, verified: frozenset = frozenset()) -> Optional[str]:
-  """The newest of `paths` (oldest first, as CheckpointManager.checkpoints) whose every tensor is
-  finite; None if none is.
-
-  `verified` are paths known to be finite (saved by save_finite in this run): not re-read.
-  """
-  for path in reversed(list(paths)):
-    if path in verified:
-      return path
-    try:
-      if first_non_finite_tensor(path) is None:
-        return path
-    except (tf.errors.NotFoundError, tf.errors.DataLossError, ValueError):
-      continue
-  return None
-
-
 def save_finite(manager: tf.train.CheckpointManager, checkpoint_number: int, model, optimizer,
                 verified: set) -> str:
   """manager.save, after checking every model and optimizer variable is finite.
@@ -227,9 +174,10 @@ def save_finite(manager: tf.train.CheckpointManager, checkpoint_number: int, mod
     TrainingDivergedError: a variable is NaN or Inf; nothing is written. The message names the
       variable and the last checkpoint that really is finite.
   """
-  bad = first_non_finite_variable(list(model.variables) + list(optimizer.variables))
+  bad = checkpoints.first_non_finite_variable(list(model.variables) + list(optimizer.variables))
   if bad is not None:
-    last_finite = last_finite_checkpoint(manager.checkpoints, frozenset(verified)) or '(none)'
+    last_finite = (checkpoints.last_finite_checkpoint(manager.checkpoints, frozenset(verified))
+                   or '(none)')
     raise TrainingDivergedError(
         f'step {checkpoint_number}: variable {bad!r} is NaN/Inf; not saving a checkpoint. The '
         f'last finite checkpoint is {last_finite}; lower --learning_rate or check the data, '
@@ -317,7 +265,6 @@ def data_read_error(error: tf.errors.OpError, data_config: config_lib.DataConfig
     checkpoint: the newest checkpoint (saved just before, if saved_now), or None.
     saved_now: whether `checkpoint` was saved for this failure (steps were done in this run).
   """
-  from vid2depth_indoor.data import reader  # pylint: disable=import-outside-toplevel
   try:
     bad = reader.bad_strips(data_config)
   except (ValueError, OSError) as e:
@@ -347,8 +294,8 @@ def restore_for_resume(checkpoint: tf.train.Checkpoint, model: model_lib.Vid2Dep
   try:
     status.assert_existing_objects_matched()
   except AssertionError:
-    reader = tf.train.load_checkpoint(path)
-    if any(k.startswith('optimizer/') for k in reader.get_variable_to_shape_map()):
+    saved = tf.train.load_checkpoint(path)
+    if any(k.startswith('optimizer/') for k in saved.get_variable_to_shape_map()):
       raise TrainingError(f'{path} does not match this model (was it written by another '
                           'version or with other network settings?)') from None
     tf.train.Checkpoint(model=model).restore(path).assert_existing_objects_matched()
@@ -363,12 +310,11 @@ def restore_pretrained(model: model_lib.Vid2DepthModel, path: str, log: LogFn) -
       raise TrainingError(f'--pretrained_ckpt={path}: no checkpoint in this directory')
     path = latest
   try:
-    reader = tf.train.load_checkpoint(path)
+    saved = tf.train.load_checkpoint(path)
   except (tf.errors.NotFoundError, tf.errors.DataLossError, ValueError) as e:
     raise TrainingError(f'--pretrained_ckpt={path}: not a readable checkpoint ({e})') from e
-  keys = reader.get_variable_to_shape_map()
+  keys = saved.get_variable_to_shape_map()
   if any(k.startswith('depth_prediction/') or k.startswith('pose_exp_net/') for k in keys):
-    from vid2depth_indoor import checkpoint_import  # pylint: disable=import-outside-toplevel
     try:
       checkpoint_import.load_into_networks(path, model.depth_net, model.egomotion_net, log=log)
     except checkpoint_import.CheckpointImportError as e:
@@ -397,9 +343,6 @@ def train(experiment: config_lib.ExperimentConfig, log: LogFn = print,
     TrainingDivergedError: a loss term, gradient or variable became NaN or Inf (or the
       checkpoint to resume from holds one).
   """
-  from vid2depth_indoor import validation  # pylint: disable=import-outside-toplevel
-  from vid2depth_indoor.data import reader  # pylint: disable=import-outside-toplevel
-
   t = experiment.train
   if not t.checkpoint_dir:
     raise TrainingError('no checkpoint directory given (--checkpoint_dir)')
@@ -434,7 +377,7 @@ def train(experiment: config_lib.ExperimentConfig, log: LogFn = print,
   remove_stale_temp_files(checkpoint_dir, started, log)
 
   set_seeds(t.seed)
-  model = build_model(experiment)
+  model = checkpoints.build_model(experiment)
   optimizer = model_lib.make_optimizer(t)
   model.compile(optimizer=optimizer)
   optimizer.build(model.trainable_variables)
@@ -444,9 +387,9 @@ def train(experiment: config_lib.ExperimentConfig, log: LogFn = print,
                                        checkpoint_name='model')
   if manager.latest_checkpoint:
     restore_for_resume(checkpoint, model, manager.latest_checkpoint, log)
-    bad = first_non_finite_variable(list(model.variables) + list(optimizer.variables))
+    bad = checkpoints.first_non_finite_variable(list(model.variables) + list(optimizer.variables))
     if bad is not None:
-      last_finite = last_finite_checkpoint(manager.checkpoints) or '(none)'
+      last_finite = checkpoints.last_finite_checkpoint(manager.checkpoints) or '(none)'
       raise TrainingDivergedError(
           f'{manager.latest_checkpoint}: variable {bad!r} is NaN/Inf, so training cannot resume '
           f'from it; the last finite checkpoint is {last_finite}: delete the later ones (or use '
@@ -509,7 +452,8 @@ def train(experiment: config_lib.ExperimentConfig, log: LogFn = print,
       gradients_finite = gradients_finite.numpy()
       if bad or not gradients_finite.all():
         # train_step applied no update; name what went wrong and the last finite checkpoint.
-        last_finite = last_finite_checkpoint(manager.checkpoints, frozenset(verified)) or '(none)'
+        last_finite = (checkpoints.last_finite_checkpoint(manager.checkpoints,
+                                                          frozenset(verified)) or '(none)')
         if bad:
           what = (f'loss term{"s" if len(bad) > 1 else ""} {", ".join(repr(b) for b in bad)} '
                   f'became {"/".join(sorted({str(values[b]) for b in bad}))}')
@@ -573,28 +517,3 @@ def train(experiment: config_lib.ExperimentConfig, log: LogFn = print,
     result.last_checkpoint = save_finite(manager, current, model, optimizer, verified)
   log(f'done at step {current}; checkpoint {result.last_checkpoint}')
   return result
-
-
-def load_trained_model(checkpoint_dir: str,
-                       checkpoint_path: Optional[str] = None
-                       ) -> tuple[model_lib.Vid2DepthModel, config_lib.ExperimentConfig, str]:
-  """Rebuilds the model of a checkpoint directory from its config.json and restores it.
-
-  Returns:
-    (model, experiment config, checkpoint path restored).
-
-  Raises:
-    TrainingError: no config or no checkpoint there.
-  """
-  try:
-    experiment = config_lib.load_config(checkpoint_dir)
-  except config_lib.ConfigError as e:
-    raise TrainingError(str(e)) from e
-  path = checkpoint_path or tf.train.latest_checkpoint(checkpoint_dir)
-  if path is None:
-    raise TrainingError(f'{checkpoint_dir}: no checkpoint here (train.py writes model-<step>)')
-  model = build_model(experiment)
-  status = tf.train.Checkpoint(model=model).restore(path)
-  status.expect_partial()
-  status.assert_existing_objects_matched()
-  return model, experiment, path

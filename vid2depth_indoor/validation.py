@@ -13,7 +13,7 @@ beside the constant-depth baseline, scored once per run. Each validation:
   - writes TensorBoard scalars val/<metric> and val/constant_<metric> (metrics.METRIC_NAMES);
   - appends a row to <checkpoint_dir>/val_history.csv, which a resumed run reads back;
   - keeps the best model by AbsRel in <checkpoint_dir>/best/ (a checkpoint and config.json:
-    export.py --checkpoint_dir=<checkpoint_dir>/best and train_lib.load_trained_model load it);
+    export.py --checkpoint_dir=<checkpoint_dir>/best and checkpoints.load_trained_model load it);
   - redraws <checkpoint_dir>/learning_curve.png (needs matplotlib: the `charts` extra).
 Every file is replaced atomically (written aside, then renamed; the best checkpoint through a
 CheckpointManager, whose state file points at a complete checkpoint only).
