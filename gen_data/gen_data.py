@@ -50,6 +50,7 @@ from absl import flags
 from gen_data import pipeline
 from gen_data.common import GenDataError, Reporter
 from vid2depth_indoor import config as config_lib
+from vid2depth_indoor import output_dirs
 from vid2depth_indoor.data import format as data_format
 
 _C = config_lib.GenDataConfig
@@ -101,13 +102,19 @@ def config_from_flags() -> config_lib.GenDataConfig:
 
 
 def main(argv):
-  if len(argv) > 1:
-    raise app.UsageError(f'unexpected arguments: {" ".join(argv[1:])}')
+  if len(argv) > 1:  # One line, not absl's UsageError (which prints every flag's help first).
+    print(f'gen_data: error: unexpected arguments {argv[1:]}; flags look like --name=value',
+          file=sys.stderr, flush=True)
+    sys.exit(1)
   try:
     config = config_from_flags()
     pipeline.generate(config, Reporter())
   except (GenDataError, config_lib.ConfigError, data_format.FormatError) as e:
     print(f'gen_data: error: {e}', file=sys.stderr, flush=True)
+    sys.exit(1)
+  except OSError as e:  # e.g. the disk filled up while writing the strips: one line, the file
+    print(f'gen_data: error: {e.filename or FLAGS.data_dir}: '
+          f'{output_dirs.describe_os_error(e)}', file=sys.stderr, flush=True)
     sys.exit(1)
   except KeyboardInterrupt:
     print('gen_data: interrupted', file=sys.stderr, flush=True)

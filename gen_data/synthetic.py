@@ -54,6 +54,7 @@ from absl import flags
 from gen_data import scene as scene_lib
 from gen_data import tum
 from vid2depth_indoor import config as config_lib
+from vid2depth_indoor import output_dirs
 
 HELD_OUT_SEED = config_lib.SYNTHETIC_HELD_OUT_SEED
 """The one seed kept out of development (see vid2depth_indoor.config.SYNTHETIC_HELD_OUT_SEED)."""
@@ -357,17 +358,29 @@ FLAGS = flags.FLAGS
 
 
 def main(argv):
-  if len(argv) > 1:
-    raise app.UsageError(f'unexpected arguments: {" ".join(argv[1:])}')
+  if len(argv) > 1:  # One line, not absl's UsageError (which prints every flag's help first).
+    print(f'synthetic: error: unexpected arguments {argv[1:]}; flags look like --name=value',
+          file=sys.stderr)
+    sys.exit(1)
   if not FLAGS.output_dir:
     print('synthetic: error: --output_dir is required (the sequence folder to write)',
           file=sys.stderr)
     sys.exit(1)
   try:
+    config_lib.SyntheticConfig(  # Validated first: a bad value creates no folder.
+        output_dir=FLAGS.output_dir, num_frames=FLAGS.num_frames, seed=FLAGS.seed,
+        width=FLAGS.width, height=FLAGS.height, fps=FLAGS.fps,
+        groundtruth_rate=FLAGS.groundtruth_rate, speed=FLAGS.speed, num_workers=FLAGS.num_workers)
+    # An impossible --output_dir (under a file, no permission) named as such, before rendering.
+    output_dirs.make_dir(FLAGS.output_dir, '--output_dir')
     generate_sequence(FLAGS.output_dir, FLAGS.num_frames, FLAGS.seed, FLAGS.width, FLAGS.height,
                       FLAGS.fps, FLAGS.groundtruth_rate, FLAGS.speed, FLAGS.num_workers)
-  except (config_lib.ConfigError, OSError) as e:
+  except (config_lib.ConfigError, output_dirs.OutputDirError) as e:
     print(f'synthetic: error: {e}', file=sys.stderr)
+    sys.exit(1)
+  except OSError as e:  # e.g. the disk filled up while writing the frames
+    print(f'synthetic: error: --output_dir={FLAGS.output_dir}: writing failed '
+          f'({output_dirs.describe_os_error(e)}: {e.filename or ""})', file=sys.stderr)
     sys.exit(1)
 
 

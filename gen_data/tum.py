@@ -7,6 +7,7 @@ timestamp used at most once. No TensorFlow here (gen_data forks workers).
 """
 
 import dataclasses
+import math
 import os
 from typing import Dict, List, Optional, Sequence, Tuple
 
@@ -89,6 +90,9 @@ def read_file_list(path: str) -> List[Entry]:
       except ValueError:
         raise SequenceError(f'{path}:{number}: timestamp {fields[0]!r} is not a number; expected '
                             '"timestamp filename" lines') from None
+      if not math.isfinite(time):  # 'nan' parses: it would name a test frame and match nothing.
+        raise SequenceError(f'{path}:{number}: timestamp {fields[0]!r} is not finite; expected '
+                            '"timestamp filename" lines')
       entries.append(Entry(fields[0], time, fields[1]))
   return entries
 
@@ -165,6 +169,12 @@ def read_groundtruth(path: str) -> np.ndarray:
       if len(values) != 8:
         raise SequenceError(f'{path}:{number}: expected "timestamp tx ty tz qx qy qz qw", got '
                             f'{line[:80]!r}')
+      if not all(math.isfinite(v) for v in values):  # Would reach test.txt and the ATE as NaN.
+        raise SequenceError(f'{path}:{number}: non-finite value in {line[:80]!r}; every '
+                            'timestamp, position and quaternion must be a finite number')
+      if sum(v * v for v in values[4:]) < 1e-12:
+        raise SequenceError(f'{path}:{number}: the quaternion qx qy qz qw is zero, not a '
+                            f'rotation: {line[:80]!r}')
       rows.append(values)
   if not rows:
     return np.zeros((0, 8))
@@ -295,6 +305,10 @@ def load_tum_sequence(dataset_dir: str, max_difference: float, reporter) -> 'Seq
   reporter.warn_files(duplicates, f'lines of {RGB_LIST} repeat an earlier timestamp and are '
                       'ignored', 'each frame needs its own timestamp')
   rgb = unique
+  backwards = [e.path for previous, e in zip(rgb, rgb[1:]) if e.time < previous.time]
+  reporter.warn_files(backwards, f'lines of {RGB_LIST} go back in time from the line before',
+                      'frames are indexed, and snippets cut, in line order: sort the list by '
+                      'timestamp if that is not intended')
   depth_list = os.path.join(dataset_dir, DEPTH_LIST)
   if os.path.exists(depth_list):
     depth = read_file_list(depth_list)

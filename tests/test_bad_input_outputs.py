@@ -254,6 +254,12 @@ def test_train_refuses_a_run_of_other_shapes_and_has_no_overwrite(tmp_path):
   train_lib.check_resume_config(_experiment(tmp_path, run), str(run), log=lambda _: None)
   other = _experiment(tmp_path, run)
   other = dataclasses.replace(other, data=dataclasses.replace(other.data, img_width=96))
+  # A config.json alone (a first run stopped before its first save, e.g. by the strip pre-scan)
+  # protects nothing: the corrected rerun may start.
+  train_lib.check_resume_config(other, str(run), log=lambda _: None)
+  (run / 'model-1.index').write_bytes(b'')
+  (run / 'checkpoint').write_text('model_checkpoint_path: "model-1"\n'
+                                  'all_model_checkpoint_paths: "model-1"\n')
   with pytest.raises(train_lib.TrainingError, match='img_width=64'):
     train_lib.check_resume_config(other, str(run), log=lambda _: None)
   assert 'overwrite' not in config_lib.TrainConfig.__dataclass_fields__

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import os
 from typing import Any, Mapping, Optional, Tuple
 
@@ -34,6 +35,11 @@ class ConfigError(ValueError):
 def _check(condition: bool, message: str) -> None:
   if not condition:
     raise ConfigError(message)
+
+
+def _finite(*values) -> bool:
+  """True when every value is a finite number (NaN and +-Inf pass no range check here)."""
+  return all(math.isfinite(v) for v in values)
 
 
 def _check_choice(name: str, value: str, choices: Tuple[str, ...]) -> None:
@@ -93,6 +99,8 @@ class DataConfig:
     _check(self.seq_length >= 2, f'seq_length={self.seq_length} must be at least 2')
     _check(self.batch_size >= 1, f'batch_size={self.batch_size} must be at least 1')
     _check(self.shuffle_buffer >= 1, f'shuffle_buffer={self.shuffle_buffer} must be at least 1')
+    _check(self.num_parallel_calls >= 0,
+           f'num_parallel_calls={self.num_parallel_calls} must be >= 0 (0: tf.data.AUTOTUNE)')
     check_image_size(self.img_height, self.img_width)
 
 
@@ -209,14 +217,20 @@ class GenDataConfig:
     _check(self.img_height > 0 and self.img_width > 0,
            f'image size {self.img_width}x{self.img_height} must be positive')
     _check(0.0 < self.test_fraction < 1.0, f'test_fraction={self.test_fraction} must be in (0, 1)')
-    _check(self.max_difference > 0, f'max_difference={self.max_difference} must be > 0')
+    _check(self.max_difference > 0 and _finite(self.max_difference),
+           f'max_difference={self.max_difference} must be > 0 (and finite)')
     _check(0.0 <= self.val_fraction < 1.0, f'val_fraction={self.val_fraction} must be in [0, 1)')
-    _check(self.depth_scale > 0, f'depth_scale={self.depth_scale} must be > 0')
+    _check(self.depth_scale > 0 and _finite(self.depth_scale),
+           f'depth_scale={self.depth_scale} must be > 0 (and finite)')
     _check(self.static_min_translation >= 0,
            f'static_min_translation={self.static_min_translation} must be >= 0')
-    _check(self.video_fps >= 0, f'video_fps={self.video_fps} must be >= 0')
+    _check(self.video_fps >= 0 and _finite(self.video_fps),
+           f'video_fps={self.video_fps} must be >= 0 (and finite)')
     self.snippet_strides()
     _check_choice('rectify', self.rectify, self.RECTIFY_MODES)
+
+
+MAX_SYNTHETIC_POSES = 1e7  # groundtruth.txt lines of one rendered sequence (about 0.6 GB)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -248,9 +262,17 @@ class SyntheticConfig:
     _check(self.num_frames >= 1, f'num_frames={self.num_frames} must be at least 1')
     _check(self.width >= 16 and self.height >= 16,
            f'image size {self.width}x{self.height} must be at least 16x16')
-    _check(self.fps > 0 and self.groundtruth_rate > 0, 'fps and groundtruth_rate must be > 0')
-    _check(self.speed > 0, f'speed={self.speed} must be > 0')
+    _check(self.seed >= 0, f'seed={self.seed} must be >= 0')
+    _check(self.fps > 0 and self.groundtruth_rate > 0 and _finite(self.fps, self.groundtruth_rate),
+           f'fps={self.fps} and groundtruth_rate={self.groundtruth_rate} must be > 0 (and finite)')
+    _check(self.speed > 0 and _finite(self.speed), f'speed={self.speed} must be > 0 (and finite)')
     _check(self.num_workers >= 0, f'num_workers={self.num_workers} must be >= 0')
+    # The ground truth covers the whole sequence at groundtruth_rate: a tiny fps makes it long.
+    poses = self.num_frames / self.fps * self.groundtruth_rate
+    _check(poses <= MAX_SYNTHETIC_POSES,
+           f'num_frames={self.num_frames} at fps={self.fps} last {self.num_frames / self.fps:.3g} '
+           f's: {poses:.3g} ground-truth poses at groundtruth_rate={self.groundtruth_rate} (at '
+           f'most {MAX_SYNTHETIC_POSES:.0e}); raise fps or lower num_frames')
 
 
 @dataclasses.dataclass(frozen=True)
@@ -284,7 +306,9 @@ class ModelConfig:
 
   def __post_init__(self):
     _check_choice('precision', self.precision, PRECISIONS)
-    _check(self.disp_scaling > 0 and self.min_disp > 0, 'disp_scaling and min_disp must be > 0')
+    _check(self.disp_scaling > 0 and self.min_disp > 0 and _finite(self.disp_scaling, self.min_disp),
+           f'disp_scaling={self.disp_scaling} and min_disp={self.min_disp} must be > 0 (and '
+           'finite)')
     _check(0.0 < self.batch_norm_decay < 1.0, 'batch_norm_decay must lie in (0, 1)')
 
 
@@ -345,7 +369,8 @@ class LossConfig:
     _check_choice('icp_decomposition', self.icp_decomposition, ('original', 'exact'))
     _check_choice('smooth_normalization', self.smooth_normalization, SMOOTH_NORMALIZATIONS)
     for name in ('reconstr_weight', 'ssim_weight', 'smooth_weight', 'icp_weight'):
-      _check(getattr(self, name) >= 0, f'{name}={getattr(self, name)} must be >= 0')
+      _check(getattr(self, name) >= 0 and _finite(getattr(self, name)),
+             f'{name}={getattr(self, name)} must be >= 0 (and finite)')
 
 
 @dataclasses.dataclass(frozen=True)
@@ -396,7 +421,14 @@ class TrainConfig:
     _check(self.val_freq >= 1, f'val_freq={self.val_freq} must be >= 1')
     _check(self.val_max_frames >= 0, f'val_max_frames={self.val_max_frames} must be >= 0')
     _check(self.epochs >= 0, f'epochs={self.epochs} must be >= 0')
-    _check(self.learning_rate > 0, f'learning_rate={self.learning_rate} must be > 0')
+    _check(self.learning_rate > 0 and _finite(self.learning_rate),
+           f'learning_rate={self.learning_rate} must be > 0 (and finite)')
+    for name in ('beta1', 'beta2'):
+      _check(0.0 <= getattr(self, name) < 1.0, f'{name}={getattr(self, name)} must lie in [0, 1)')
+    _check(self.adam_epsilon > 0 and _finite(self.adam_epsilon),
+           f'adam_epsilon={self.adam_epsilon} must be > 0 (and finite)')
+    _check(self.recalibrate_bn_steps >= 0,
+           f'recalibrate_bn_steps={self.recalibrate_bn_steps} must be >= 0')
     _check(self.summary_freq >= 1, f'summary_freq={self.summary_freq} must be >= 1')
     _check(self.save_freq >= 0, f'save_freq={self.save_freq} must be >= 0')
     _check(self.keep_checkpoints >= 1, f'keep_checkpoints={self.keep_checkpoints} must be >= 1')
@@ -552,8 +584,11 @@ class EvalConfig:
 
   def __post_init__(self):
     _check_choice('scaling', self.scaling, ('median', 'gt_mean', 'none'))
-    _check(0 < self.min_depth < self.max_depth, 'need 0 < min_depth < max_depth')
-    _check(self.depth_scale > 0, f'depth_scale={self.depth_scale} must be > 0')
+    _check(0 < self.min_depth < self.max_depth and _finite(self.max_depth),
+           f'need 0 < min_depth < max_depth, both finite (min_depth={self.min_depth}, '
+           f'max_depth={self.max_depth})')
+    _check(self.depth_scale > 0 and _finite(self.depth_scale),
+           f'depth_scale={self.depth_scale} must be > 0 (and finite)')
     _check(self.img_height >= 0 and self.img_width >= 0 and
            (self.img_height > 0) == (self.img_width > 0),
            f'img_height={self.img_height}, img_width={self.img_width}: give both (> 0) or '
@@ -662,7 +697,9 @@ def load_config(path_or_dir: str) -> ExperimentConfig:
   try:
     with open(path) as f:
       return ExperimentConfig.from_json(f.read())
-  except (json.JSONDecodeError, TypeError) as e:
+  except OSError as e:  # e.g. config.json is a folder, or unreadable
+    raise ConfigError(f'{path}: cannot read it ({e.strerror or e})') from None
+  except (ValueError, TypeError, AttributeError) as e:  # JSON, UTF-8 or shape errors
     raise ConfigError(f'{path}: not a valid vid2depth_indoor config ({e})') from e
 
 

@@ -254,6 +254,12 @@ def main(argv):
                    '--tflite_path')
   if FLAGS.input and not FLAGS.output_dir:
     app_flags.fail('--input needs --output_dir (where the predictions go)')
+  if FLAGS.max_frames < 0:  # -1 would silently stop after the first frame.
+    app_flags.fail(f'--max_frames={FLAGS.max_frames} must be >= 0 (0: every frame)')
+  if not (FLAGS.depth_scale > 0 and np.isfinite(FLAGS.depth_scale)):
+    app_flags.fail(f'--depth_scale={FLAGS.depth_scale} must be > 0 (and finite)')
+  if FLAGS.representative_frames < 1:
+    app_flags.fail(f'--representative_frames={FLAGS.representative_frames} must be at least 1')
   for model_dir in FLAGS.model_dirs:
     if not os.path.isdir(model_dir):
       app_flags.fail(f'--model_dirs: {model_dir}: no such directory')

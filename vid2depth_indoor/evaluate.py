@@ -228,6 +228,8 @@ def main(argv):
                    '--egomotion_predictions')
   try:
     description, frames, sequence_dir = load_frames()
+    if not frames:  # A table of dashes and exit 0 would pass for an evaluation.
+      app_flags.fail(f'{description}: no frames to evaluate (an empty test list?)')
     for name, path in sources.items():
       if not os.path.isdir(path):
         app_flags.fail(f'--predictions: {name}={path}: not a folder (expected one '

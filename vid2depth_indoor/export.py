@@ -82,8 +82,13 @@ def main(argv):
   if not FLAGS.export_dir and not FLAGS.tflite_path:
     app_flags.fail('nothing to do: give --export_dir (a SavedModel) and/or --tflite_path '
                    '(a TensorFlow Lite file)')
+  if os.path.isfile(FLAGS.checkpoint_dir):
+    app_flags.fail(f'--checkpoint_dir={FLAGS.checkpoint_dir} is a file; pass the folder that '
+                   'train.py (or import_vid2depth.py) wrote')
   if not os.path.isdir(FLAGS.checkpoint_dir):
     app_flags.fail(f'--checkpoint_dir={FLAGS.checkpoint_dir}: no such directory')
+  if FLAGS.representative_frames < 1:
+    app_flags.fail(f'--representative_frames={FLAGS.representative_frames} must be at least 1')
   try:
     experiment = config_lib.load_config(FLAGS.checkpoint_dir)  # Before TensorFlow: fails fast.
   except config_lib.ConfigError as e:

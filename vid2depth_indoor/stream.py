@@ -38,6 +38,7 @@ if __package__ in (None, ''):
   sys.path[0] = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 import dataclasses
+import math
 import queue
 import threading
 import time
@@ -341,6 +342,10 @@ def main(argv):
                    'pipeline) or --tflite_path (a TensorFlow Lite model)')
   if FLAGS.threads < 0:
     app_flags.fail(f'--threads={FLAGS.threads} must be >= 0 (0: one per core)')
+  if FLAGS.max_frames < 0:  # -1 would stop before the first frame, blaming the input.
+    app_flags.fail(f'--max_frames={FLAGS.max_frames} must be >= 0 (0: until the stream ends)')
+  if not (FLAGS.fps >= 0 and math.isfinite(FLAGS.fps)):  # OpenCV's own refusal is a warning.
+    app_flags.fail(f'--fps={FLAGS.fps} must be >= 0 (and finite; 0: the input\'s, else 30)')
   if FLAGS.tflite_path and not os.path.isfile(FLAGS.tflite_path):
     app_flags.fail(f'--tflite_path={FLAGS.tflite_path}: no such file')
   if not 1 <= options.batch_size <= MAX_BATCH:

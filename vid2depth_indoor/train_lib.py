@@ -85,9 +85,13 @@ def check_icp_available(experiment: config_lib.ExperimentConfig) -> None:
 
 def check_resume_config(experiment: config_lib.ExperimentConfig, checkpoint_dir: str,
                         log: LogFn) -> None:
-  """Refuses to resume a run whose saved config has differently shaped networks."""
+  """Refuses to resume a run whose saved config has differently shaped networks.
+
+  A config.json with no checkpoint beside it (a first run that stopped before its first save,
+  e.g. on strips of another size) protects nothing: it is rewritten.
+  """
   path = os.path.join(checkpoint_dir, config_lib.CONFIG_FILENAME)
-  if not os.path.exists(path):
+  if not os.path.exists(path) or tf.train.latest_checkpoint(checkpoint_dir) is None:
     return
   try:
     with open(path) as f:

@@ -278,8 +278,13 @@ def open_model(model_dir: str, seq_length: int = 0, height: int = 0,
   if not os.path.isdir(model_dir):
     raise PredictionError(f'--model_dir={model_dir}: no such directory (expected a SavedModel '
                           'written by vid2depth_indoor/export.py)')
+  from google.protobuf import message  # pylint: disable=import-outside-toplevel
   has_pb = os.path.exists(os.path.join(model_dir, 'saved_model.pb'))
-  if has_pb and export_lib.root_asset_path(model_dir, 'config_asset') is None:
+  try:
+    own_config = has_pb and export_lib.root_asset_path(model_dir, 'config_asset') is not None
+  except message.DecodeError as e:  # A damaged or truncated file: one line, not a traceback.
+    raise PredictionError(f'{model_dir}/saved_model.pb is corrupt ({e}); export it again') from e
+  if has_pb and not own_config:
     # Not ours, or stripped of its asset: the signature still fixes S (3S input channels).
     module = tf.saved_model.load(model_dir)
     signature = module.signatures.get(export_lib.EGOMOTION_SIGNATURE)
@@ -313,7 +318,10 @@ def open_model(model_dir: str, seq_length: int = 0, height: int = 0,
     if given and given != own:
       raise PredictionError(f'--{name}={given}, but {model_dir} was trained with {name} {own} '
                             f'(its config asset); leave --{name} out')
-  loaded.signature(export_lib.EGOMOTION_SIGNATURE)  # A clear error if it is missing.
+  try:
+    loaded.signature(export_lib.EGOMOTION_SIGNATURE)  # A clear error if it is missing.
+  except export_lib.ExportError as e:  # e.g. an ELWF pipeline SavedModel (depth only)
+    raise PredictionError(str(e)) from e
 
   def predict_loaded(stack: np.ndarray) -> np.ndarray:
     try:
