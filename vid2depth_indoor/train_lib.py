@@ -223,6 +223,14 @@ def remove_stale_temp_files(checkpoint_dir: str, started: float, log: LogFn) -> 
   return removed
 
 
+def write_failure_reason(error: Exception) -> str:
+  """One short line for a failed write: an OSError's reason ('the disk is full' for ENOSPC) or
+  the first line of TensorFlow's message."""
+  if isinstance(error, OSError):
+    return output_dirs.describe_os_error(error)
+  return (getattr(error, 'message', '') or type(error).__name__).strip().splitlines()[0]
+
+
 class CheckpointSaveError(TrainingError):
   """A checkpoint could not be written (full disk, no permission); the message names the last
   intact checkpoint."""
@@ -236,10 +244,7 @@ def save_checkpoint(manager: tf.train.CheckpointManager, checkpoint_number: int)
   try:
     return manager.save(checkpoint_number=checkpoint_number)
   except (OSError, tf.errors.ResourceExhaustedError, tf.errors.PermissionDeniedError) as e:
-    if isinstance(e, OSError):
-      reason = output_dirs.describe_os_error(e)
-    else:
-      reason = (e.message or type(e).__name__).strip().splitlines()[0]
+    reason = write_failure_reason(e)
     prefix = os.path.join(manager.directory, f'model-{checkpoint_number}')
     if prefix != last_intact and prefix not in manager.checkpoints:
       for path in glob.glob(glob.escape(prefix) + '_temp*') + glob.glob(
@@ -492,9 +497,8 @@ def train(experiment: config_lib.ExperimentConfig, log: LogFn = print,
           if not isinstance(e, OSError) and 'space' not in (e.message or '').lower():
             raise  # Out of memory, not out of disk.
           raise CheckpointSaveError(
-              f'validation at step {current} could not write its files ('
-              + (output_dirs.describe_os_error(e) if isinstance(e, OSError) else
-                 e.message.strip().splitlines()[0]) + '); training stopped. The last intact '
+              f'validation at step {current} could not write its files '
+              f'({write_failure_reason(e)}); training stopped. The last intact '
               f'checkpoint is {manager.latest_checkpoint or "(none)"}; free disk space, then '
               'rerun the same command to resume from it') from None
       if current % save_freq == 0 and current < stop_at:
