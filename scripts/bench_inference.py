@@ -114,6 +114,8 @@ def main():
     args.rounds, args.calls = 1, 2
   WIDTH, HEIGHT = (int(v) for v in args.size.lower().split('x'))
 
+  from vid2depth_indoor import cpu_path  # pylint: disable=import-outside-toplevel
+  cpu_path.choose('bench_inference', WIDTH * HEIGHT)
   import tensorflow as tf  # pylint: disable=import-outside-toplevel
   if args.threads:
     tf.config.threading.set_intra_op_parallelism_threads(args.threads)

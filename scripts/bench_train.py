@@ -20,8 +20,28 @@ import time
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 os.environ.setdefault('TF_CPP_MIN_LOG_LEVEL', '2')
 
-import numpy as np  # pylint: disable=g-import-not-at-top
-import tensorflow as tf
+from vid2depth_indoor import cpu_path  # pylint: disable=g-import-not-at-top
+
+
+def _parser() -> argparse.ArgumentParser:
+  parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+  parser.add_argument('--steps', type=int, default=5)
+  parser.add_argument('--modes', default='paper,vid2depth')
+  parser.add_argument('--precisions', default='float32,mixed_bfloat16')
+  parser.add_argument('--height', type=int, default=192)
+  parser.add_argument('--width', type=int, default=320)
+  parser.add_argument('--batch_size', type=int, default=4)
+  parser.add_argument('--icp_weight', type=float, default=0.0)
+  parser.add_argument('--xla', action='store_true', help='compile the step with XLA')
+  return parser
+
+
+if __name__ == '__main__':  # The start-up line, and oneDNN decided before TensorFlow loads.
+  _early, _ = _parser().parse_known_args()
+  cpu_path.choose('bench_train', _early.height * _early.width)
+
+import numpy as np  # pylint: disable=g-import-not-at-top,wrong-import-position
+import tensorflow as tf  # pylint: disable=wrong-import-position
 
 from vid2depth_indoor import config as config_lib
 from vid2depth_indoor import train_lib
@@ -116,16 +136,7 @@ def time_step(mode, precision, args):
 
 
 def main():
-  parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-  parser.add_argument('--steps', type=int, default=5)
-  parser.add_argument('--modes', default='paper,vid2depth')
-  parser.add_argument('--precisions', default='float32,mixed_bfloat16')
-  parser.add_argument('--height', type=int, default=192)
-  parser.add_argument('--width', type=int, default=320)
-  parser.add_argument('--batch_size', type=int, default=4)
-  parser.add_argument('--icp_weight', type=float, default=0.0)
-  parser.add_argument('--xla', action='store_true', help='compile the step with XLA')
-  args = parser.parse_args()
+  args = _parser().parse_args()
 
   print(f'TensorFlow {tf.__version__}; {os.cpu_count()} CPUs; '
         f'{args.width}x{args.height}, batch {args.batch_size}, 3 frames, '

@@ -120,21 +120,42 @@ def _rss_mib() -> float:
     return 0.0
 
 
-@pytest.fixture(autouse=True)
-def _release_tensorflow_memory(request):
-  """Frees each test's models and traced functions before the next test.
+_CLEANUP_GROWTH_MIB = 64.0
+_rss_after_last_test = [0.0]
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_teardown(item, nextitem):
+  """Frees a test's models and traced functions before the next test, when it made any.
 
   Every model here has vid2depth's 31.6 M depth parameters (126 MB, plus Adam's two moments and
-  the traced graphs) even at 64x32; without this, Keras' global state and reference cycles kept
-  them alive and one pytest process grew past 19 GB over the suite (OOM-killed on a 24 GiB
-  machine). VID2DEPTH_TEST_RSS=<file> appends '<rss MiB> <test id>' after each test.
+  the traced graphs) even at 64x32; without a cleanup, Keras' global state and reference cycles
+  kept them alive and one pytest process grew past 19 GB over the suite (OOM-killed on a 24 GiB
+  machine). But a full collection costs 1-2 s once the suite's heap is large (800 s over 722
+  tests), so it runs only after a test that grew this process by more than 64 MiB (building one
+  model does) and where a module ends (its module-scoped fixtures are gone then).
+  VID2DEPTH_TEST_RSS=<file> appends '<rss MiB> <cleaned 0/1> <test id>' after each test.
   """
-  yield
-  if 'keras' in sys.modules or 'tensorflow' in sys.modules:
+  yield  # The test's own fixtures are torn down first.
+  rss = _rss_mib()
+  module_ends = nextitem is None or nextitem.module is not item.module
+  cleaned = module_ends or rss - _rss_after_last_test[0] > _CLEANUP_GROWTH_MIB
+  if cleaned and ('keras' in sys.modules or 'tensorflow' in sys.modules):
     import keras  # pylint: disable=import-outside-toplevel
     keras.backend.clear_session()
-  gc.collect()
+  if cleaned:
+    gc.collect()
+    rss = _rss_mib()
+  _rss_after_last_test[0] = rss
   log = os.environ.get('VID2DEPTH_TEST_RSS')
   if log:
     with open(log, 'a') as f:
-      f.write(f'{_rss_mib():.0f} {request.node.nodeid}\n')
+      f.write(f'{rss:.0f} {int(cleaned)} {item.nodeid}\n')
+
+
+def startup_line(program: str, pixels) -> str:
+  """The start-up line a program run from this test process prints (vid2depth_indoor/cpu_path),
+  for images of `pixels` (H x W): every program's stdout has it before TensorFlow loads."""
+  from vid2depth_indoor import cpu_path  # pylint: disable=import-outside-toplevel
+  return cpu_path.decide(cpu_path.cpu_flags(), os.environ, gpu=cpu_path.gpu_present(),
+                         pixels=pixels).line(program)

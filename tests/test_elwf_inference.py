@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from tests.conftest import REPO_ROOT
+from tests.conftest import REPO_ROOT, startup_line
 from tests.test_ensemble import A, B, HEIGHT, WIDTH, member_dirs  # pylint: disable=unused-import
 from vid2depth_indoor.data import format as format_lib
 
@@ -53,6 +53,8 @@ def test_image_folder(member_dirs, tmp_path):
                        f'--export_dir={pipeline_dir}')
   assert result.returncode == 0, result.stderr[-3000:]
   assert 'frames/s' in result.stdout
+  assert startup_line('elwf_inference', HEIGHT * WIDTH) in \
+      result.stdout.splitlines()
   assert sorted(p for p in os.listdir(out) if p.endswith('.npy')) == [n + '.npy' for n in names]
   for name, frame in zip(names, frames):
     depth = np.load(out / f'{name}.npy')

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 import tensorflow as tf
 
-from tests.conftest import REPO_ROOT
+from tests.conftest import REPO_ROOT, startup_line
 from vid2depth_indoor import config as config_lib
 from vid2depth_indoor import export_lib
 from vid2depth_indoor import model as model_lib
@@ -242,6 +242,7 @@ def test_export_program(tiny_model, checkpoint_dir, images, tmp_path):
                        '--batch_norm=batch_stats')
   assert result.returncode == 0, result.stderr[-3000:]
   assert 'batch_norm=batch_stats' in result.stdout and 'signature egomotion' in result.stdout
+  assert result.stdout.splitlines()[0] == startup_line('export', HEIGHT * WIDTH)
   loaded = export_lib.load(export_dir)
   expected_disp, expected_ego = keras_outputs(model, image, stack, training=True)
   np.testing.assert_allclose(loaded.depth(image)['disparity'], expected_disp, rtol=2e-4)

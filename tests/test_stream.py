@@ -12,7 +12,7 @@ import sys
 import numpy as np
 import pytest
 
-from tests.conftest import REPO_ROOT
+from tests.conftest import REPO_ROOT, startup_line
 from tests.test_elwf_inference import expected_elwf_depth
 from tests.test_ensemble import HEIGHT, WIDTH, member_dirs  # pylint: disable=unused-import
 from vid2depth_indoor.data import format as format_lib
@@ -84,6 +84,7 @@ def test_stream_elwf_from_saved_models(member_dirs, video, tmp_path):
                        f'--arrays_dir={arrays_dir}')
   assert result.returncode == 0, result.stderr[-3000:]
   assert 'ELWF' in result.stdout and 'frames/s sustained' in result.stdout
+  assert startup_line('stream', HEIGHT * WIDTH) in result.stdout.splitlines()
   assert 'latency' in result.stdout and '0 frames dropped' in result.stdout
   check_outputs(video, output_video, arrays_dir)
 

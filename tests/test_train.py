@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 import tensorflow as tf
 
-from tests.conftest import REPO_ROOT
+from tests.conftest import REPO_ROOT, startup_line
 from vid2depth_indoor import config as config_lib
 from vid2depth_indoor import model as model_lib
 from vid2depth_indoor import train_lib
@@ -126,6 +126,7 @@ def test_killed_run_resumes_at_last_saved_step(synthetic_data_dir, tmp_path):
                            capture_output=True, text=True, timeout=600)
   assert resumed.returncode == 0, resumed.stderr[-2000:]
   assert f'resuming from {saved_path} at step {saved_step}' in resumed.stdout
+  assert resumed.stdout.splitlines()[0] == startup_line('train', 64 * 32)
   assert f'done at step {saved_step + 2}' in resumed.stdout
   final = tf.train.load_checkpoint(tf.train.latest_checkpoint(str(run_dir)))
   assert int(final.get_tensor(ITERATIONS_KEY)) == (

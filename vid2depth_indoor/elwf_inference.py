@@ -55,6 +55,7 @@ import numpy as np
 
 from vid2depth_indoor import app_flags
 from vid2depth_indoor import config as config_lib
+from vid2depth_indoor import cpu_path
 from vid2depth_indoor import output_dirs
 from vid2depth_indoor.data import format as format_lib
 
@@ -284,6 +285,7 @@ def main(argv):
                                   FLAGS.representative_data, overwrite=FLAGS.overwrite)
     except tflite_export.TFLiteExportError as e:
       app_flags.fail(str(e))
+  cpu_path.choose('elwf_inference', cpu_path.saved_model_pixels(FLAGS.model_dirs))
   # TensorFlow is imported only once the flags are known to be good: --help stays fast.
   import tensorflow as tf  # pylint: disable=import-outside-toplevel
   from vid2depth_indoor import ensemble  # pylint: disable=import-outside-toplevel

@@ -42,6 +42,7 @@ from absl import logging
 
 from vid2depth_indoor import app_flags
 from vid2depth_indoor import config as config_lib
+from vid2depth_indoor import cpu_path
 
 FLAGS = flags.FLAGS
 
@@ -107,6 +108,7 @@ def main(argv):
       app_flags.fail(str(e))
   elif FLAGS['tflite_quantization'].present or FLAGS.representative_data:
     app_flags.fail('--tflite_quantization and --representative_data need --tflite_path')
+  cpu_path.choose('export', experiment.data.img_height * experiment.data.img_width)
   # TensorFlow is imported only once the flags are known to be good: --help stays fast.
   from vid2depth_indoor import export_lib  # pylint: disable=import-outside-toplevel
   from vid2depth_indoor import tflite_export  # pylint: disable=import-outside-toplevel

@@ -57,9 +57,13 @@ class Vid2DepthModel(keras.Model):
     self.loss_tracker = keras.metrics.Mean(name='loss')
 
   def build_networks(self) -> None:
-    """Creates every variable by running both networks once on zeros (eagerly)."""
-    d = self.experiment.data
-    stack = tf.zeros([1, d.img_height, d.img_width, 3 * self.seq_length])
+    """Creates every variable by running both networks once on zeros (eagerly).
+
+    No variable depends on the spatial size, so the pass runs at the smallest size the depth
+    network takes (any multiple of 16): at 320x192 an eager pass took 55 s with oneDNN on an
+    AVX2-only CPU (its eager convolutions are slow there) and 1.3 s without.
+    """
+    stack = tf.zeros([1, 16, 16, 3 * self.seq_length])
     self.depth_net(stack[..., :3], training=False)
     self.egomotion_net(stack, training=False)
 

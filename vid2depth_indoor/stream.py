@@ -51,6 +51,7 @@ import numpy as np
 
 from vid2depth_indoor import app_flags
 from vid2depth_indoor import config as config_lib
+from vid2depth_indoor import cpu_path
 from vid2depth_indoor import output_dirs
 from vid2depth_indoor.data import format as format_lib
 
@@ -362,6 +363,8 @@ def main(argv):
     prepare_outputs(options)  # Before TensorFlow: an unusable output fails fast.
   except StreamError as e:
     app_flags.fail(str(e))
+  cpu_path.choose('stream', cpu_path.saved_model_pixels(
+      FLAGS.model_dirs + ([FLAGS.pipeline_dir] if FLAGS.pipeline_dir else [])))
   import cv2  # pylint: disable=import-outside-toplevel
   import tensorflow as tf  # pylint: disable=import-outside-toplevel
   from vid2depth_indoor import ensemble  # pylint: disable=import-outside-toplevel

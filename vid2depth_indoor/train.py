@@ -21,6 +21,7 @@ from absl import flags
 
 from vid2depth_indoor import app_flags
 from vid2depth_indoor import config as config_lib
+from vid2depth_indoor import cpu_path
 
 FLAGS = flags.FLAGS
 
@@ -51,6 +52,7 @@ def main(argv):
     experiment = experiment_from_flags()
   except config_lib.ConfigError as e:
     app_flags.fail(str(e))
+  cpu_path.choose('train', experiment.data.img_height * experiment.data.img_width)
   # TensorFlow is imported only once the flags are known to be good: --help stays fast.
   from vid2depth_indoor import train_lib  # pylint: disable=import-outside-toplevel
   try:

@@ -1,0 +1,135 @@
+"""Runs the test suite as N pytest processes side by side (scripts/test.sh calls it).
+
+Much of the suite is single-threaded Python (tracing the train step builds 17,600 graph ops;
+programs start as subprocesses), so one pytest process leaves a core idle. Here the test files
+are split into N shards balanced by their measured seconds (tests/file_seconds.txt; a file not
+listed there counts as DEFAULT_SECONDS) and each shard runs in its own pytest process with its
+own --basetemp. Every output line is prefixed with its shard; the summary names each shard's
+exit code. No pytest plugin is needed.
+
+  scripts/test.sh [pytest args]           # shards: VID2DEPTH_TEST_SHARDS (default: 2 on a
+                                          # machine with 2+ cores, else 1)
+
+Arguments naming test files or folders run as one plain pytest process (no sharding), as do
+VID2DEPTH_TEST_SHARDS=1 runs. Exit code: the first non-zero code of a shard that failed; a shard
+that collected nothing (code 5) fails only when every shard collected nothing.
+"""
+
+from __future__ import annotations
+
+import glob
+import os
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from typing import Dict, List, Sequence
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+SECONDS_FILE = os.path.join(ROOT, 'tests', 'file_seconds.txt')
+DEFAULT_SECONDS = 5.0
+NO_TESTS = 5
+
+
+def test_files(root: str = ROOT) -> List[str]:
+  """Every pytest file under tests/, relative to root, sorted."""
+  files = glob.glob(os.path.join(root, 'tests', '**', 'test_*.py'), recursive=True)
+  return sorted(os.path.relpath(f, root) for f in files)
+
+
+def read_seconds(path: str = SECONDS_FILE) -> Dict[str, float]:
+  """'<seconds> <file>' lines ('#' comments allowed); an unreadable file gives {}."""
+  seconds = {}
+  try:
+    with open(path) as f:
+      for line in f:
+        parts = line.split('#', 1)[0].split()
+        if len(parts) == 2:
+          seconds[parts[1]] = float(parts[0])
+  except (OSError, ValueError):
+    return {}
+  return seconds
+
+
+def split(files: Sequence[str], seconds: Dict[str, float], shards: int) -> List[List[str]]:
+  """Greedy longest-first: each file goes to the shard with the least time so far."""
+  bins = [[] for _ in range(shards)]
+  totals = [0.0] * shards
+  for f in sorted(files, key=lambda f: (-seconds.get(f, DEFAULT_SECONDS), f)):
+    i = totals.index(min(totals))
+    bins[i].append(f)
+    totals[i] += seconds.get(f, DEFAULT_SECONDS)
+  return [sorted(b) for b in bins if b]
+
+
+def combined_exit_code(codes: Sequence[int]) -> int:
+  failed = [c for c in codes if c not in (0, NO_TESTS)]
+  if failed:
+    return failed[0]
+  return NO_TESTS if all(c == NO_TESTS for c in codes) else 0
+
+
+def names_tests(args: Sequence[str]) -> bool:
+  """Whether pytest's arguments select files or folders (then they run unsharded)."""
+  return any(not a.startswith('-') and os.path.exists(a.split('::', 1)[0]) for a in args)
+
+
+def default_shards() -> int:
+  value = os.environ.get('VID2DEPTH_TEST_SHARDS', '')
+  if value:
+    try:
+      return max(1, int(value))
+    except ValueError:
+      sys.exit(f'error: VID2DEPTH_TEST_SHARDS={value!r} is not a number of processes')
+  return 2 if (os.cpu_count() or 1) >= 2 else 1
+
+
+def _pump(stream, prefix: str, lock: threading.Lock) -> None:
+  for line in iter(stream.readline, ''):
+    with lock:
+      sys.stdout.write(prefix + line)
+      sys.stdout.flush()
+
+
+def main(argv: Sequence[str]) -> int:
+  args = list(argv)
+  shards = default_shards()
+  if shards == 1 or names_tests(args):
+    return subprocess.call([sys.executable, '-m', 'pytest', *args], cwd=ROOT)
+  plan = split(test_files(), read_seconds(), shards)
+  tmp = tempfile.mkdtemp(prefix='vid2depth_tests_')
+  lock = threading.Lock()
+  procs, pumps = [], []
+  started = time.time()
+  print(f'scripts/test.sh: {len(plan)} pytest processes side by side '
+        f'(VID2DEPTH_TEST_SHARDS=1 for one); temporary files under {tmp}', flush=True)
+  for i, files in enumerate(plan, 1):
+    command = [sys.executable, '-u', '-m', 'pytest', *args,
+               f'--basetemp={os.path.join(tmp, f"shard{i}")}', *files]
+    proc = subprocess.Popen(command, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                            text=True, bufsize=1)
+    pump = threading.Thread(target=_pump, args=(proc.stdout, f'[{i}/{len(plan)}] ', lock),
+                            daemon=True)
+    pump.start()
+    procs.append(proc)
+    pumps.append(pump)
+  try:
+    codes = [proc.wait() for proc in procs]
+  except KeyboardInterrupt:
+    for proc in procs:
+      proc.terminate()
+    raise
+  for pump in pumps:
+    pump.join()
+  code = combined_exit_code(codes)
+  print(f'scripts/test.sh: shard exit codes {codes} -> {code}, '
+        f'{time.time() - started:.0f} s wall', flush=True)
+  if code == 0:
+    import shutil  # pylint: disable=import-outside-toplevel
+    shutil.rmtree(tmp, ignore_errors=True)
+  return code
+
+
+if __name__ == '__main__':
+  sys.exit(main(sys.argv[1:]))
