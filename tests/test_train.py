@@ -5,6 +5,7 @@ All runs are tiny (64x32, batch 2, a few steps) on the session's synthetic gen_d
 
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -122,15 +123,26 @@ def test_killed_run_resumes_at_last_saved_step(synthetic_data_dir, tmp_path):
       ITERATIONS_KEY)
   assert int(saved_iterations) == saved_step
 
-  resumed = subprocess.run(cmd[:-1] + [f'--train_steps={saved_step + 2}'], env=env,
-                           capture_output=True, text=True, timeout=600)
-  assert resumed.returncode == 0, resumed.stderr[-2000:]
-  assert f'resuming from {saved_path} at step {saved_step}' in resumed.stdout
-  assert resumed.stdout.splitlines()[0] == startup_line('train', 64 * 32)
-  assert f'done at step {saved_step + 2}' in resumed.stdout
-  final = tf.train.load_checkpoint(tf.train.latest_checkpoint(str(run_dir)))
-  assert int(final.get_tensor(ITERATIONS_KEY)) == (
-      saved_step + 2)
+  # The resumed run is stopped with SIGTERM (kill, Slurm, docker stop): it saves as Ctrl-C does.
+  resumed = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                             text=True)
+  lines = []
+  for line in resumed.stdout:
+    lines.append(line)
+    if line.startswith(f'step {saved_step + 1}/'):
+      resumed.send_signal(signal.SIGTERM)
+      break
+  output = ''.join(lines) + resumed.communicate(timeout=600)[0]
+  assert resumed.returncode == 130, output[-2000:]
+  assert output.splitlines()[0] == startup_line('train', 64 * 32)
+  assert f'resuming from {saved_path} at step {saved_step}' in output
+  stopped = re.search(r'interrupted at step (\d+); saving a checkpoint', output)
+  assert stopped and int(stopped.group(1)) > saved_step, output[-2000:]
+  assert 'rerun the same command to resume' in output
+  final_path = tf.train.latest_checkpoint(str(run_dir))
+  assert final_path.endswith(f'model-{stopped.group(1)}')
+  assert int(tf.train.load_checkpoint(final_path).get_tensor(ITERATIONS_KEY)) == int(
+      stopped.group(1))
 
 
 def test_nan_loss_stops_naming_step_and_term_and_keeps_last_checkpoint(

@@ -4,12 +4,14 @@
       --data_dir=<gen_data output> --checkpoint_dir=<where checkpoints go>
 
 Flags keep vid2depth's names; defaults come from vid2depth_indoor/config.py (INTERFACES.md).
-Rerunning with the same --checkpoint_dir resumes from its latest checkpoint. Ctrl-C saves a
-checkpoint first. A NaN/Inf loss term or gradient stops the run before the update is applied, and
-no checkpoint with a NaN/Inf variable is ever saved; the error names the last finite checkpoint.
+Rerunning with the same --checkpoint_dir resumes from its latest checkpoint. Ctrl-C and SIGTERM
+(kill, Slurm, docker stop) save a checkpoint first. A NaN/Inf loss term or gradient stops the run
+before the update is applied, and no checkpoint with a NaN/Inf variable is ever saved; the error
+names the last finite checkpoint.
 """
 
 import os
+import signal
 import sys
 
 if __package__ in (None, ''):
@@ -43,6 +45,10 @@ def experiment_from_flags() -> config_lib.ExperimentConfig:
   return config_lib.ExperimentConfig(data=data, model=model, loss=loss, train=train)
 
 
+def _interrupt(signum, frame):  # pylint: disable=unused-argument
+  raise KeyboardInterrupt
+
+
 def main(argv):
   app_flags.reject_extra_arguments(argv)
   for name in ('data_dir', 'checkpoint_dir'):
@@ -55,6 +61,7 @@ def main(argv):
   cpu_path.choose('train', experiment.data.img_height * experiment.data.img_width)
   # TensorFlow is imported only once the flags are known to be good: --help stays fast.
   from vid2depth_indoor import train_lib  # pylint: disable=import-outside-toplevel
+  signal.signal(signal.SIGTERM, _interrupt)  # kill, Slurm, docker stop: save as Ctrl-C does.
   try:
     result = train_lib.train(experiment)
   except train_lib.TrainingError as e:
