@@ -102,3 +102,22 @@ def test_choose_sets_the_environment_before_tensorflow_loads(preset):
   else:
     assert out[1] == f'env {expected_env}'
   assert out[3] == 'tf False'  # The choice itself never imports TensorFlow.
+
+
+def test_gpu_present_needs_the_device_the_cuda_build_and_no_hiding(monkeypatch):
+  from importlib import metadata  # pylint: disable=import-outside-toplevel
+  installed = {'tensorflow-cpu'}
+
+  def version(name):
+    if name not in installed:
+      raise metadata.PackageNotFoundError(name)
+    return '2.22.0'
+
+  monkeypatch.setattr(metadata, 'version', version)
+  monkeypatch.setattr(cpu_path.os.path, 'exists', lambda path: path == '/dev/nvidia0')
+  assert not cpu_path.gpu_present({})  # tensorflow-cpu cannot use it
+  installed.add('tensorflow')
+  assert cpu_path.gpu_present({})
+  assert not cpu_path.gpu_present({'CUDA_VISIBLE_DEVICES': '-1'})
+  monkeypatch.setattr(cpu_path.os.path, 'exists', lambda path: False)
+  assert not cpu_path.gpu_present({})

@@ -83,10 +83,17 @@ def bfloat16_native(flags: FrozenSet[str]) -> bool:
 
 
 def gpu_present(environ: Mapping[str, str] = os.environ) -> bool:
-  """An NVIDIA device that TensorFlow could use (it needs the GPU build; VID2DEPTH_GPU=1)."""
-  if environ.get('CUDA_VISIBLE_DEVICES', None) in ('', '-1'):
+  """An NVIDIA device that TensorFlow can use: /dev/nvidia0, not hidden by CUDA_VISIBLE_DEVICES,
+  and the CUDA build of TensorFlow installed (scripts/setup_env.sh with VID2DEPTH_GPU=1), not
+  tensorflow-cpu."""
+  if environ.get('CUDA_VISIBLE_DEVICES', None) in ('', '-1') or not os.path.exists('/dev/nvidia0'):
     return False
-  return os.path.exists('/dev/nvidia0') and environ.get('VID2DEPTH_GPU', '') == '1'
+  from importlib import metadata  # pylint: disable=import-outside-toplevel
+  try:
+    metadata.version('tensorflow')
+  except metadata.PackageNotFoundError:
+    return False
+  return True
 
 
 def decide(flags: FrozenSet[str], environ: Mapping[str, str], gpu: bool = False,
