@@ -143,7 +143,7 @@ def choose(program: str, pixels: Optional[int] = None,
   environ = os.environ if environ is None else environ
   choice = decide(cpu_flags(), environ, gpu=gpu_present(environ), pixels=pixels,
                   tensorflow_imported='tensorflow' in sys.modules)
-  if choice.onednn is not None and ENV not in environ and 'tensorflow' not in sys.modules:
+  if choice.onednn is not None and ENV not in environ:  # (None once TensorFlow is imported)
     environ[ENV] = '1' if choice.onednn else '0'
   if echo:
     print(choice.line(program), flush=True)
@@ -151,13 +151,13 @@ def choose(program: str, pixels: Optional[int] = None,
 
 
 def saved_model_pixels(model_dirs) -> Optional[int]:
-  """H x W of the first SavedModel's assets/config.json (export.py writes it), None if unread."""
-  import json  # pylint: disable=import-outside-toplevel
+  """H x W of the first SavedModel whose assets/config.json (export.py writes it) reads, else
+  None; config_lib's reader, since export_lib.read_config would load TensorFlow."""
+  from vid2depth_indoor import config as config_lib  # pylint: disable=import-outside-toplevel
   for model_dir in model_dirs:
     try:
-      with open(os.path.join(model_dir, 'assets', 'config.json')) as f:
-        data = json.load(f)['data']
-      return int(data['img_height']) * int(data['img_width'])
-    except (OSError, ValueError, KeyError, TypeError):
+      data = config_lib.load_config(os.path.join(model_dir, 'assets')).data
+    except config_lib.ConfigError:
       continue
+    return data.img_height * data.img_width
   return None

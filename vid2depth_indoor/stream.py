@@ -353,7 +353,8 @@ def main(argv):
     app_flags.fail(f'--batch_size={options.batch_size} must lie in 1..{MAX_BATCH}')
   if not FLAGS.input.isdigit() and not os.path.isfile(FLAGS.input):
     app_flags.fail(f'--input={FLAGS.input}: no such video file (or give a camera index)')
-  for model_dir in FLAGS.model_dirs + ([FLAGS.pipeline_dir] if FLAGS.pipeline_dir else []):
+  saved_models = FLAGS.model_dirs + ([FLAGS.pipeline_dir] if FLAGS.pipeline_dir else [])
+  for model_dir in saved_models:
     if not os.path.isdir(model_dir):
       app_flags.fail(f'{model_dir}: no such directory (expected a SavedModel)')
   if options.combine == 'pp' and len(FLAGS.model_dirs) > 1:
@@ -363,8 +364,7 @@ def main(argv):
     prepare_outputs(options)  # Before TensorFlow: an unusable output fails fast.
   except StreamError as e:
     app_flags.fail(str(e))
-  cpu_path.choose('stream', cpu_path.saved_model_pixels(
-      FLAGS.model_dirs + ([FLAGS.pipeline_dir] if FLAGS.pipeline_dir else [])))
+  cpu_path.choose('stream', cpu_path.saved_model_pixels(saved_models))
   import cv2  # pylint: disable=import-outside-toplevel
   import tensorflow as tf  # pylint: disable=import-outside-toplevel
   from vid2depth_indoor import ensemble  # pylint: disable=import-outside-toplevel
