@@ -26,6 +26,7 @@ SMOOTH_NORMALIZATIONS = ('none', 'mean')
 PRECISIONS = ('float32', 'mixed_bfloat16')
 BATCH_NORM_MODES = ('inference', 'batch_stats')
 EXPORT_PRECISIONS = ('float32', 'bfloat16')
+DISTRIBUTION_STRATEGIES = ('default', 'mirrored', 'multi_worker_mirrored')
 
 
 class ConfigError(ValueError):
@@ -398,6 +399,12 @@ class TrainConfig:
     val_freq: validate every this many steps (and at the last step) when val_list is given.
     val_max_frames: validate on this many frames with ground-truth depth, spread evenly over
       val_list (0: all of them).
+    distribution_strategy: 'default' (one device), 'mirrored' (tf.distribute.MirroredStrategy:
+      every GPU of this machine, or --cpu_replicas logical CPU devices) or
+      'multi_worker_mirrored' (one process per machine, the cluster read from TF_CONFIG).
+      --batch_size is per replica: one step consumes batch_size x replicas snippets.
+    cpu_replicas: with 'mirrored', split the CPU into this many logical devices and mirror over
+      them (0: the GPUs, or the one CPU where there is none). For CPU-only tests and runs.
   """
   checkpoint_dir: str = ''
   pretrained_ckpt: str = ''
@@ -415,8 +422,15 @@ class TrainConfig:
   val_list: str = ''
   val_freq: int = 250
   val_max_frames: int = 128
+  distribution_strategy: str = 'default'
+  cpu_replicas: int = 0
 
   def __post_init__(self):
+    _check_choice('distribution_strategy', self.distribution_strategy, DISTRIBUTION_STRATEGIES)
+    _check(self.cpu_replicas >= 0, f'cpu_replicas={self.cpu_replicas} must be >= 0')
+    _check(self.cpu_replicas == 0 or self.distribution_strategy == 'mirrored',
+           f'cpu_replicas={self.cpu_replicas} needs --distribution_strategy=mirrored (it is '
+           f'{self.distribution_strategy!r})')
     _check(self.train_steps >= 0, f'train_steps={self.train_steps} must be >= 0')
     _check(self.val_freq >= 1, f'val_freq={self.val_freq} must be >= 1')
     _check(self.val_max_frames >= 0, f'val_max_frames={self.val_max_frames} must be >= 0')

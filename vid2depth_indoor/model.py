@@ -94,37 +94,56 @@ class Vid2DepthModel(keras.Model):
         legacy_mode=self.experiment.model.legacy_mode)
     return losses, outputs
 
-  def train_step(self, batch: Dict[str, tf.Tensor]):
-    """One optimisation step, applied only when every loss term and gradient is finite.
+  def compute_gradients(self, batch: Dict[str, tf.Tensor], num_replicas: int = 1):
+    """The forward pass, every loss term and the gradients of the objective; applies nothing.
+
+    Args:
+      batch: one reader batch (under tf.distribute: this replica's).
+      num_replicas: replicas in sync. The gradients are those of objective / num_replicas, so
+        that the optimizer's sum over the replicas (Keras all-reduces with SUM) is the gradient
+        of the mean objective; the returned terms are this replica's, unscaled.
 
     Returns:
-      (terms, maps, outputs, gradients_finite): terms {'total', unweighted terms...} (scalars),
-      the diagnostic maps, the ModelOutput, and bool [len(trainable_variables)], per variable
-      whether its gradient is all finite. When a term or a gradient is NaN or Inf the optimizer
-      is not applied at all (weights, Adam's moments and its step count stay as they were);
-      the caller raises (train_lib.train).
+      (terms, maps, outputs, gradients, gradients_finite, terms_finite): terms {'total',
+      unweighted terms...} (scalars), the diagnostic maps, the ModelOutput, one gradient per
+      trainable variable, bool [len(trainable_variables)] (per variable whether its gradient is
+      all finite) and a bool scalar (whether every term is finite).
     """
     with tf.GradientTape() as tape:
       losses, outputs = self.compute_losses(batch, training=True)
       objective = losses.total
       if self.experiment.loss.apply_weight_decay:
         objective = objective + self.weight_decay_loss()
-    variables = self.trainable_variables
-    gradients = tape.gradient(objective, variables)
+      scaled = objective / num_replicas if num_replicas > 1 else objective
+    gradients = tape.gradient(scaled, self.trainable_variables)
     terms = {'total': objective, **losses.terms}
     # One reduction per gradient (as Keras' LossScaleOptimizer); the terms are scalars.
     gradients_finite = tf.stack([tf.reduce_all(tf.math.is_finite(g)) for g in gradients])
     terms_finite = tf.reduce_all(tf.stack([tf.reduce_all(tf.math.is_finite(t))
                                            for t in terms.values()]))
+    return terms, losses.maps, outputs, gradients, gradients_finite, terms_finite
+
+  def train_step(self, batch: Dict[str, tf.Tensor]):
+    """One optimisation step on one device, applied only when every term and gradient is finite.
+
+    (distribute.make_train_step runs compute_gradients per replica under a strategy.)
+
+    Returns:
+      (terms, maps, outputs, gradients_finite): as compute_gradients. When a term or a gradient
+      is NaN or Inf the optimizer is not applied at all (weights, Adam's moments and its step
+      count stay as they were); the caller raises (train_lib.train).
+    """
+    terms, maps, outputs, gradients, gradients_finite, terms_finite = (
+        self.compute_gradients(batch))
 
     def apply():
-      self.optimizer.apply(gradients, variables)
+      self.optimizer.apply(gradients, self.trainable_variables)
       return tf.constant(True)
 
     tf.cond(tf.logical_and(terms_finite, tf.reduce_all(gradients_finite)), apply,
             lambda: tf.constant(False))
-    self.loss_tracker.update_state(objective)
-    return terms, losses.maps, outputs, gradients_finite
+    self.loss_tracker.update_state(terms['total'])
+    return terms, maps, outputs, gradients_finite
 
   def test_step(self, batch: Dict[str, tf.Tensor]):
     losses, _ = self.compute_losses(batch, training=False)

@@ -20,6 +20,7 @@ if __package__ in (None, ''):
 
 from absl import app
 from absl import flags
+from absl import logging as absl_logging
 
 from vid2depth_indoor import app_flags
 from vid2depth_indoor import config as config_lib
@@ -59,6 +60,8 @@ def main(argv):
   except config_lib.ConfigError as e:
     app_flags.fail(str(e))
   cpu_path.choose('train', experiment.data.img_height * experiment.data.img_width)
+  if not FLAGS['verbosity'].present:  # TensorFlow's INFO lines (a saver's timings, every
+    absl_logging.set_verbosity(absl_logging.WARNING)  # all-reduce under tf.distribute): -v 0.
   # TensorFlow is imported only once the flags are known to be good: --help stays fast.
   from vid2depth_indoor import train_lib  # pylint: disable=import-outside-toplevel
   signal.signal(signal.SIGTERM, _interrupt)  # kill, Slurm, docker stop: save as Ctrl-C does.

@@ -27,6 +27,7 @@ import tensorflow as tf
 from vid2depth_indoor import checkpoint_import
 from vid2depth_indoor import checkpoints
 from vid2depth_indoor import config as config_lib
+from vid2depth_indoor import distribute
 from vid2depth_indoor import model as model_lib
 from vid2depth_indoor import output_dirs
 from vid2depth_indoor import validation
@@ -357,18 +358,27 @@ def train(experiment: config_lib.ExperimentConfig, log: LogFn = print,
     raise TrainingError('no checkpoint directory given (--checkpoint_dir)')
   checkpoint_dir = t.checkpoint_dir
   started = time.time()
+  try:  # Before any other TensorFlow op: logical CPU devices and collectives are set up first.
+    strategy = distribute.make_strategy(t)
+  except distribute.DistributionError as e:
+    raise TrainingError(str(e)) from None
+  chief = distribute.is_chief(strategy)
+  replicas = strategy.num_replicas_in_sync
   try:
     output_dirs.make_dir(checkpoint_dir, '--checkpoint_dir')  # e.g. under a file: one line
   except output_dirs.OutputDirError as e:
     raise TrainingError(str(e)) from None
   check_icp_available(experiment)
   try:
-    steps_per_epoch = reader.steps_per_epoch(experiment.data)
+    steps_per_epoch = reader.steps_per_epoch(distribute.global_data_config(experiment.data,
+                                                                           strategy))
   except (ValueError, OSError) as e:
     raise TrainingError(str(e)) from e
   if steps_per_epoch < 1:
-    raise TrainingError(f'{experiment.data.data_dir}/train.txt has fewer snippets than one batch '
-                        f'of {experiment.data.batch_size}; lower --batch_size or add data')
+    per_step = experiment.data.batch_size * replicas
+    raise TrainingError(f'{experiment.data.data_dir}/train.txt has fewer snippets than one step '
+                        f'of {per_step} (--batch_size x {replicas} replicas); lower --batch_size '
+                        'or add data')
   goal = total_steps(experiment, steps_per_epoch)
   validation_set = None
   if t.val_list:  # Read (and its images decoded) before the model is built: errors come fast.
@@ -378,55 +388,66 @@ def train(experiment: config_lib.ExperimentConfig, log: LogFn = print,
     except validation.ValidationError as e:
       raise TrainingError(str(e)) from e
   check_resume_config(experiment, checkpoint_dir, log)
-  try:
-    config_lib.save_config(experiment, checkpoint_dir)
-  except OSError as e:
-    raise TrainingError(f'{checkpoint_dir}: cannot write {config_lib.CONFIG_FILENAME} '
-                        f'({output_dirs.describe_os_error(e)})') from None
-  remove_stale_temp_files(checkpoint_dir, started, log)
+  if chief:  # Under multi-worker training only the chief writes into checkpoint_dir.
+    try:
+      config_lib.save_config(experiment, checkpoint_dir)
+    except OSError as e:
+      raise TrainingError(f'{checkpoint_dir}: cannot write {config_lib.CONFIG_FILENAME} '
+                          f'({output_dirs.describe_os_error(e)})') from None
+    remove_stale_temp_files(checkpoint_dir, started, log)
 
   set_seeds(t.seed)
-  model = checkpoints.build_model(experiment)
-  optimizer = model_lib.make_optimizer(t)
-  model.compile(optimizer=optimizer)
-  optimizer.build(model.trainable_variables)
-  step = tf.Variable(0, dtype=tf.int64, trainable=False, name='global_step')
+  with strategy.scope():
+    model = checkpoints.build_model(experiment)
+    optimizer = model_lib.make_optimizer(t)
+    model.compile(optimizer=optimizer)
+    optimizer.build(model.trainable_variables)
+    step = tf.Variable(0, dtype=tf.int64, trainable=False, name='global_step')
   checkpoint = make_checkpoint(model, optimizer, step)
-  manager = tf.train.CheckpointManager(checkpoint, checkpoint_dir, max_to_keep=t.keep_checkpoints,
+  save_dir = distribute.checkpoint_dir_for(strategy, checkpoint_dir)
+  manager = tf.train.CheckpointManager(checkpoint, save_dir, max_to_keep=t.keep_checkpoints,
                                        checkpoint_name='model')
-  if manager.latest_checkpoint:
-    restore_for_resume(checkpoint, model, manager.latest_checkpoint, log)
+  resume_from = tf.train.latest_checkpoint(checkpoint_dir)  # Every worker reads the chief's.
+  if resume_from:
+    restore_for_resume(checkpoint, model, resume_from, log)
     bad = checkpoints.first_non_finite_variable(list(model.variables) + list(optimizer.variables))
     if bad is not None:
       last_finite = checkpoints.last_finite_checkpoint(manager.checkpoints) or '(none)'
       raise TrainingDivergedError(
-          f'{manager.latest_checkpoint}: variable {bad!r} is NaN/Inf, so training cannot resume '
-          f'from it; the last finite checkpoint is {last_finite}: delete the later ones (or use '
-          'another --checkpoint_dir)')
-    log(f'resuming from {manager.latest_checkpoint} at step {int(step.numpy())}')
+          f'{resume_from}: variable {bad!r} is NaN/Inf, so training cannot resume from it; the '
+          f'last finite checkpoint is {last_finite}: delete the later ones (or use another '
+          '--checkpoint_dir)')
+    log(f'resuming from {resume_from} at step {int(step.numpy())}')
   elif t.pretrained_ckpt:
     restore_pretrained(model, t.pretrained_ckpt, log)
   start_step = int(step.numpy())
 
   # Reseed per start so that a resumed run does not replay the first run's batches.
   data_config = dataclasses.replace(experiment.data, seed=experiment.data.seed + start_step)
+
+  def training_dataset(config: config_lib.DataConfig) -> tf.data.Dataset:
+    return reader.make_dataset(config, num_scales=config_lib.NUM_SCALES, training=True, log=log)
+
   try:
-    dataset = reader.make_dataset(data_config, num_scales=config_lib.NUM_SCALES, training=True,
-                                  log=log)
-    batches: Iterator = iter(dataset)
+    if distribute.is_distributed(strategy):
+      batches: Iterator = iter(distribute.distributed_dataset(strategy, data_config,
+                                                              training_dataset))
+    else:
+      batches = iter(training_dataset(data_config))
   except (ValueError, OSError) as e:
     raise TrainingError(str(e)) from e
 
-  train_step = tf.function(model.train_step)
-  writer = tf.summary.create_file_writer(checkpoint_dir)
+  train_step = distribute.make_train_step(model, strategy)
+  writer = (tf.summary.create_file_writer(checkpoint_dir) if chief
+            else tf.summary.create_noop_writer())
   save_freq = t.save_freq if t.save_freq > 0 else steps_per_epoch
   stop_at = goal if max_steps_this_run is None else min(goal, start_step + max_steps_this_run)
   log(f'training {experiment.loss.loss_mode} mode at {experiment.data.img_width}x'
-      f'{experiment.data.img_height}, batch {experiment.data.batch_size}, '
+      f'{experiment.data.img_height}, {distribute.describe(strategy, t, experiment.data.batch_size)}, '
       f'{experiment.data.seq_length} frames, precision {experiment.model.precision}: steps '
       f'{start_step} -> {goal} ({steps_per_epoch} steps/epoch, checkpoint every {save_freq})')
   validator = None
-  if validation_set is not None:
+  if validation_set is not None and chief:
     try:
       validator = validation.Validator(model, validation_set, experiment, checkpoint_dir, writer,
                                        step, log)
@@ -488,7 +509,9 @@ def train(experiment: config_lib.ExperimentConfig, log: LogFn = print,
         detail = ' '.join(f'{k} {v:.4f}' for k, v in values.items() if k != 'total')
         log(f'step {current}/{goal} | {rate:.2f} steps/s | loss {values["total"]:.4f} '
             f'({detail}) | ETA {_format_eta(eta)}')
-        write_summaries(writer, current, values, maps, outputs, batch['image_stack'],
+        image_stack = distribute.first_local(strategy, batch['image_stack']) if (
+            distribute.is_distributed(strategy)) else batch['image_stack']
+        write_summaries(writer, current, values, maps, outputs, image_stack,
                         rate if math.isfinite(rate) else 0.0)
       if validator is not None and validator.due(current, stop_at):
         try:
@@ -515,6 +538,8 @@ def train(experiment: config_lib.ExperimentConfig, log: LogFn = print,
                        last_checkpoint=last_saved, last_terms=last_terms,
                        steps_per_second=rate if math.isfinite(rate) else 0.0)
   if t.recalibrate_bn_steps > 0 and current >= goal:
+    if distribute.is_distributed(strategy):  # Recalibration runs on one device, in this process.
+      batches = iter(training_dataset(data_config))
     probe = next(batches)['image_stack'][..., 3:6]
     result.batch_norm_gap_before = model_lib.train_inference_gap(model, probe)
     used = model_lib.recalibrate_batch_norm(model, batches, t.recalibrate_bn_steps, log)
@@ -523,5 +548,11 @@ def train(experiment: config_lib.ExperimentConfig, log: LogFn = print,
         f'differs by {100 * result.batch_norm_gap_before:.1f}% before, '
         f'{100 * result.batch_norm_gap_after:.1f}% after')
     result.last_checkpoint = save_finite(manager, current, model, optimizer, verified)
+  if not chief:
+    distribute.remove_worker_dir(strategy, save_dir, checkpoint_dir)
+    result.last_checkpoint = None
+    log(f'done at step {current}; the chief (worker 0) writes the checkpoints into '
+        f'{checkpoint_dir}')
+    return result
   log(f'done at step {current}; checkpoint {result.last_checkpoint}')
   return result

@@ -54,6 +54,13 @@ class SlimBatchNormalization(keras.layers.BatchNormalization):
           x=inputs, scale=scale, offset=offset, mean=empty, variance=empty,
           epsilon=self.epsilon, exponential_avg_factor=1.0, data_format='NHWC',
           is_training=True)
+      # Under tf.distribute each replica normalises with its own batch's statistics (as one
+      # tower of the original would), and the moving averages take the mean of the replicas'
+      # statistics, so that every copy of them stays the same (and a checkpoint holds them).
+      context = tf.distribute.get_replica_context()
+      if context is not None and context.num_replicas_in_sync > 1:
+        batch_mean, batch_variance = context.all_reduce(tf.distribute.ReduceOp.MEAN,
+                                                        [batch_mean, batch_variance])
       self.moving_mean.assign(self.moving_mean * self.momentum
                               + batch_mean * (1.0 - self.momentum))
       self.moving_variance.assign(self.moving_variance * self.momentum
