@@ -8,12 +8,19 @@ and the share of this machine's matmul peak, measured in the same run.
 
   .venv/bin/python scripts/bench_train.py [--steps=5] [--modes=paper,vid2depth]
       [--precisions=float32,mixed_bfloat16] [--height=192 --width=320 --batch_size=4]
-      [--icp_weight=0.1]   # also time the step with the 3D loss on
+      [--icp_weight=0.1]   # also time the step with the 3D loss on, and print the ratio
+      [--compare_sfm=/tmp/torchvenv/bin/python]   # SfMLearner-PyTorch before and after ours
+
+--compare_sfm runs ../shared/anchors/sfm_train_step.py (unmodified, --anchor_dir) with that
+Python before and after our steps, with OMP_NUM_THREADS set to the thread count TensorFlow uses
+here, and prints our paper float32 median over the faster of the two anchor medians.
 """
 
 import argparse
 import os
+import re
 import resource
+import subprocess
 import sys
 import time
 
@@ -33,6 +40,11 @@ def _parser() -> argparse.ArgumentParser:
   parser.add_argument('--batch_size', type=int, default=4)
   parser.add_argument('--icp_weight', type=float, default=0.0)
   parser.add_argument('--xla', action='store_true', help='compile the step with XLA')
+  parser.add_argument('--compare_sfm', default='',
+                      help='a Python with torch: time SfMLearner-PyTorch before and after ours')
+  parser.add_argument('--anchor_dir', default=os.path.join(
+      os.path.dirname(os.path.dirname(os.path.abspath(__file__))), '..', 'shared', 'anchors'))
+  parser.add_argument('--sfm_steps', type=int, default=5)
   return parser
 
 
@@ -109,12 +121,28 @@ def random_batch(height, width, seq_length, batch_size, seed=0):
           'intrinsics_inv': intrinsics_lib.invert_intrinsics(pyramid)}
 
 
-def time_step(mode, precision, args):
+def run_anchor(args) -> float:
+  """SfMLearner-PyTorch's median seconds per step (its own printout), same thread count."""
+  threads = str(len(os.sched_getaffinity(0)))
+  script = os.path.join(args.anchor_dir, 'sfm_train_step.py')
+  proc = subprocess.run([args.compare_sfm, script, os.path.join(args.anchor_dir,
+                                                                'sfmlearner_pytorch'),
+                         '--steps', str(args.sfm_steps)], capture_output=True, text=True,
+                        env=dict(os.environ, OMP_NUM_THREADS=threads, MKL_NUM_THREADS=threads))
+  found = re.search(r'sfm step: min ([0-9.]+) s, median ([0-9.]+) s', proc.stdout)
+  if proc.returncode != 0 or not found:
+    sys.exit(f'error: the anchor {script} failed (rc {proc.returncode}): '
+             f'{(proc.stderr or proc.stdout).strip().splitlines()[-1:]}')
+  print(f'SfMLearner-PyTorch anchor ({threads} threads): {found.group(0)}', flush=True)
+  return float(found.group(2))
+
+
+def time_step(mode, precision, args, icp_weight=0.0):
   experiment = config_lib.ExperimentConfig(
       data=config_lib.DataConfig(img_height=args.height, img_width=args.width,
                                  batch_size=args.batch_size, seq_length=3),
       model=config_lib.ModelConfig(precision=precision),
-      loss=config_lib.LossConfig(loss_mode=mode, icp_weight=args.icp_weight,
+      loss=config_lib.LossConfig(loss_mode=mode, icp_weight=icp_weight,
                                  smooth_weight=0.15 if mode == 'paper' else 0.05))
   model = train_lib.build_model(experiment)
   optimizer = model_lib.make_optimizer(experiment.train)
@@ -131,8 +159,9 @@ def time_step(mode, precision, args):
     t0 = time.perf_counter()
     step(batch)[0]['total'].numpy()
     times.append(time.perf_counter() - t0)
-  return {'mode': mode, 'precision': precision, 'first': first, 'median': float(np.median(times)),
-          'min': float(np.min(times)), 'flops': flops}
+  label = mode if icp_weight == 0 else f'{mode} + 3D loss {icp_weight:g}'
+  return {'mode': label, 'precision': precision, 'first': first,
+          'median': float(np.median(times)), 'min': float(np.min(times)), 'flops': flops}
 
 
 def main():
@@ -144,12 +173,20 @@ def main():
   peaks = {'float32': matmul_peak(tf.float32), 'mixed_bfloat16': matmul_peak(tf.bfloat16)}
   print(f'measured matmul peak: float32 {peaks["float32"] / 1e9:.0f} GFLOP/s, '
         f'bfloat16 {peaks["mixed_bfloat16"] / 1e9:.0f} GFLOP/s (4096^3, best of 8)')
-  rows = []
+  anchors = [run_anchor(args)] if args.compare_sfm else []
+  rows, icp_ratios = [], []
   for mode in args.modes.split(','):
     for precision in args.precisions.split(','):
       r = time_step(mode, precision, args)
       rows.append(r)
       print(f'  {mode:9s} {precision:15s} done ({args.steps} timed steps)', flush=True)
+      if args.icp_weight > 0:  # The same step with the 3D loss, right after it.
+        with_icp = time_step(mode, precision, args, args.icp_weight)
+        rows.append(with_icp)
+        icp_ratios.append((mode, precision, with_icp['median'], r['median']))
+        print(f'  {mode:9s} {precision:15s} + 3D loss done', flush=True)
+  if args.compare_sfm:
+    anchors.append(run_anchor(args))
   peak_rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
   print()
   print('| loss mode | precision | s/step (median) | s/step (min) | images/s | GFLOP/step | '
@@ -162,6 +199,14 @@ def main():
           f'{images:.1f} | {r["flops"] / 1e9:.1f} | {rate / 1e9:.0f} | '
           f'{100 * rate / peaks["float32"]:.0f}% | {100 * rate / peaks[r["precision"]]:.0f}% | '
           f'{r["first"]:.1f} |')
+  for mode, precision, with_icp, without in icp_ratios:
+    print(f'3D loss (--icp_weight={args.icp_weight:g}), {mode} {precision}: {with_icp:.3f} s '
+          f'against {without:.3f} s without: {with_icp / without:.2f}x (target <= 1.5x)')
+  ours = [r['median'] for r in rows if r['mode'] == 'paper' and r['precision'] == 'float32']
+  if anchors and ours:
+    print(f'SfMLearner-PyTorch medians before / after: {anchors[0]:.3f} / {anchors[1]:.3f} s; '
+          f'ours / SfMLearner-PyTorch (paper float32 median over the faster anchor): '
+          f'{ours[0] / min(anchors):.2f} (target <= 0.8)')
   print(f'\npeak resident memory of this process: {peak_rss:.0f} MiB')
 
 
