@@ -159,7 +159,8 @@ def distributed_dataset(strategy: tf.distribute.Strategy, data: config_lib.DataC
 
 
 def first_local(strategy: tf.distribute.Strategy, value):
-  """The first local replica's part of a per-replica value (for summaries)."""
+  """The first local replica's part of a per-replica value (for summaries); under the default
+  strategy the value itself."""
   return tf.nest.map_structure(lambda v: strategy.experimental_local_results(v)[0], value)
 
 

@@ -442,9 +442,10 @@ def train(experiment: config_lib.ExperimentConfig, log: LogFn = print,
             else tf.summary.create_noop_writer())
   save_freq = t.save_freq if t.save_freq > 0 else steps_per_epoch
   stop_at = goal if max_steps_this_run is None else min(goal, start_step + max_steps_this_run)
+  batches_described = distribute.describe(strategy, t, experiment.data.batch_size)
   log(f'training {experiment.loss.loss_mode} mode at {experiment.data.img_width}x'
-      f'{experiment.data.img_height}, {distribute.describe(strategy, t, experiment.data.batch_size)}, '
-      f'{experiment.data.seq_length} frames, precision {experiment.model.precision}: steps '
+      f'{experiment.data.img_height}, {batches_described}, {experiment.data.seq_length} frames, '
+      f'precision {experiment.model.precision}: steps '
       f'{start_step} -> {goal} ({steps_per_epoch} steps/epoch, checkpoint every {save_freq})')
   validator = None
   if validation_set is not None and chief:
@@ -509,9 +510,8 @@ def train(experiment: config_lib.ExperimentConfig, log: LogFn = print,
         detail = ' '.join(f'{k} {v:.4f}' for k, v in values.items() if k != 'total')
         log(f'step {current}/{goal} | {rate:.2f} steps/s | loss {values["total"]:.4f} '
             f'({detail}) | ETA {_format_eta(eta)}')
-        image_stack = distribute.first_local(strategy, batch['image_stack']) if (
-            distribute.is_distributed(strategy)) else batch['image_stack']
-        write_summaries(writer, current, values, maps, outputs, image_stack,
+        write_summaries(writer, current, values, maps, outputs,
+                        distribute.first_local(strategy, batch['image_stack']),
                         rate if math.isfinite(rate) else 0.0)
       if validator is not None and validator.due(current, stop_at):
         try:
