@@ -23,6 +23,7 @@ NUM_SCALES = 4
 
 LOSS_MODES = ('paper', 'vid2depth')
 SMOOTH_NORMALIZATIONS = ('none', 'mean')
+WARP_PADDINGS = ('zeros', 'border')
 PRECISIONS = ('float32', 'mixed_bfloat16')
 BATCH_NORM_MODES = ('inference', 'batch_stats')
 EXPORT_PRECISIONS = ('float32', 'bfloat16')
@@ -347,6 +348,10 @@ class LossConfig:
       combined error against the unwarped source frame(s) is strictly smaller than its warped
       error (the selected source's with min_reprojection, else each pair's own) is left out of
       the L1 and SSIM means.
+    warp_padding: 'zeros' (the original: a sample that falls outside the source image is masked
+      out of the L1 and SSIM means, so a pixel can leave the loss by warping out of view, e.g.
+      with a huge disparity) or 'border' (monodepth2's padding_mode='border': coordinates are
+      clamped into the source image and every pixel counts; a deviation).
   """
   loss_mode: str = 'paper'
   reconstr_weight: float = 0.85
@@ -361,9 +366,11 @@ class LossConfig:
   smooth_normalization: str = 'none'
   min_reprojection: bool = False
   automask: bool = False
+  warp_padding: str = 'zeros'
 
   def __post_init__(self):
     _check_choice('loss_mode', self.loss_mode, LOSS_MODES)
+    _check_choice('warp_padding', self.warp_padding, WARP_PADDINGS)
     _check_choice('ssim_mask_pool', self.ssim_mask_pool, ('avg', 'min'))
     _check_choice('mask_edge_rule', self.mask_edge_rule, ('original', 'inclusive'))
     _check_choice('inverse_motion', self.inverse_motion, ('negate', 'matrix'))

@@ -85,6 +85,40 @@ def test_x_translation_shifts_by_fx_t_over_z(tx):
   np.testing.assert_allclose(got[:, expected_valid], expected[:H - 1, expected_valid], atol=1e-5)
 
 
+@pytest.mark.parametrize('tx', [0.4, -0.6])
+def test_border_padding_clamps_into_the_image_and_keeps_every_pixel(tx):
+  # A fronto-parallel plane shifted by fx*tx/z = 10 px or -15 px: the pixels whose sample falls
+  # outside read the nearest column (the ramp's first or last value), and none is masked.
+  k, k_inv = _intrinsics(1)
+  z = 1.6
+  shift = FX * tx / z
+  image = _ramp_image()
+  depth = np.full((1, H, W, 1), z, np.float32)
+  ego = tf.constant([[tx, 0, 0, 0, 0, 0]], tf.float32)
+  warped, mask = projection.inverse_warp(image, depth, ego, k, k_inv, padding='border')
+  np.testing.assert_array_equal(mask.numpy(), 1.0)
+  xs = np.clip(np.arange(W) + shift, 0, W - 1)  # Hand-derived: clamp, then the linear ramp.
+  expected = 0.01 * xs[None, :] + 0.02 * np.arange(H, dtype=np.float32)[:, None]
+  np.testing.assert_allclose(warped[0, :, :, 0].numpy(), expected, atol=1e-5)
+  # Where the sample is clamped, no gradient pushes the coordinate (so the depth) further out.
+  depth_t = tf.constant(depth)
+  with tf.GradientTape() as tape:
+    tape.watch(depth_t)
+    out, _ = projection.inverse_warp(image, depth_t, ego, k, k_inv, padding='border')
+    total = tf.reduce_sum(out)
+  grad = tape.gradient(total, depth_t).numpy()[0, :, :, 0]
+  outside = (np.arange(W) + shift < 0) | (np.arange(W) + shift > W - 1)
+  assert outside.any() and (~outside).any()
+  # (y carries a float32-rounding-sized gradient: pure x motion leaves y = ray_v / ray_w.)
+  assert np.abs(grad[:, outside]).max() < 1e-6
+  assert np.abs(grad[:, ~outside]).max() > 1e-2
+  # The original ('zeros') masks exactly those pixels instead.
+  _, zeros_mask = projection.inverse_warp(image, depth, ego, k, k_inv)
+  assert (zeros_mask.numpy()[0, :, outside, 0] == 0).all()
+  with pytest.raises(ValueError, match="padding='wrap' is not one of"):
+    projection.inverse_warp(image, depth, ego, k, k_inv, padding='wrap')
+
+
 @pytest.mark.parametrize('rule', ['original', 'inclusive'])
 def test_inverse_warp_matches_numpy_reference(rule):
   rng = np.random.default_rng(3)

@@ -293,3 +293,36 @@ def test_missing_icp_loss_is_a_clear_error(monkeypatch):
   k, k_inv = _intrinsics()
   with pytest.raises(ImportError, match='icp_weight=0'):
     total.compute_losses(stack, disparities, ego, k, k_inv, config.LossConfig(icp_weight=0.1))
+
+
+@pytest.mark.parametrize('levers', [False, True])
+def test_border_padding_closes_the_out_of_view_escape(levers):
+  # With the original zero padding a pixel whose sample leaves the source image drops out of the
+  # masked means: a huge disparity in a patch (warping it out of view) LOWERS the photometric
+  # terms. With --warp_padding=border every pixel keeps counting: the patch's pixels still add
+  # their (border-sample) error, which zero padding drops.
+  stack, disparities, ego = _inputs(11)
+  ego[..., 0] = 0.2  # x translation: a disparity of 8 shifts by 64 px, out of the 64-px image.
+  k, k_inv = _intrinsics()
+  for frame in disparities:
+    for s, d in enumerate(frame):
+      d[:, :, :] = 0.5
+  holed = [[d.copy() for d in frame] for frame in disparities]
+  for frame in holed:
+    for s, d in enumerate(frame):
+      n = 8 // 2 ** s
+      d[:, :n + 1, :2 * n + 1] = 8.0  # a blob of near depth, top left
+  def photometric(disp, padding):
+    cfg = config.LossConfig(warp_padding=padding, smooth_weight=0.0, min_reprojection=levers,
+                            automask=levers)
+    out = total.compute_losses(stack, disp, ego, k, k_inv, cfg)
+    masks = [v.numpy() for name, v in out.maps.items() if name.startswith('mask/')]
+    return float(out.terms['reconstr'] + out.terms['ssim']), min(m.min() for m in masks)
+  flat_zeros, _ = photometric(disparities, 'zeros')
+  holed_zeros, min_mask_zeros = photometric(holed, 'zeros')
+  flat_border, min_mask_border = photometric(disparities, 'border')
+  holed_border, _ = photometric(holed, 'border')
+  assert min_mask_zeros == 0.0 and min_mask_border == 1.0
+  assert holed_zeros < flat_zeros  # the escape: the blob leaves the loss
+  # Border padding counts what zero padding drops: more so with the blob out of view.
+  assert holed_border - holed_zeros > flat_border - flat_zeros > 0

@@ -144,7 +144,8 @@ def _as_transform(egomotion: tf.Tensor, function: str) -> tf.Tensor:
 def inverse_warp(image_source: tf.Tensor, depth_target: tf.Tensor, egomotion: tf.Tensor,
                  intrinsics: tf.Tensor, intrinsics_inv: tf.Tensor,
                  mask_edge_rule: str = 'original',
-                 corners_source: Optional[tf.Tensor] = None) -> Tuple[tf.Tensor, tf.Tensor]:
+                 corners_source: Optional[tf.Tensor] = None,
+                 padding: str = 'zeros') -> Tuple[tf.Tensor, tf.Tensor]:
   """vid2depth's inverse warp: the source image resampled into the target camera.
 
   For every target pixel p = (x, y, 1): X = depth(p) K^-1 p (backproject), (u, v, w) =
@@ -163,6 +164,10 @@ def inverse_warp(image_source: tf.Tensor, depth_target: tf.Tensor, egomotion: tf
     mask_edge_rule: 'original' (vid2depth) or 'inclusive' (see sampling.MASK_EDGE_RULES).
     corners_source: optional sampling.corner_table(image_source) [B, H, W, 4C], when one source
       frame is warped several times (the loss warps each frame for 2 pairs and 4 scales).
+    padding: 'zeros' (vid2depth: samples outside the source image are masked) or 'border' (the
+      coordinates are clamped into the image first, as grid_sample's padding_mode='border':
+      the mask is 1 wherever the coordinates are finite, and no gradient pushes a sample
+      further out).
 
   Returns:
     warped: float32 [B, H, W, C].
@@ -197,4 +202,11 @@ def inverse_warp(image_source: tf.Tensor, depth_target: tf.Tensor, egomotion: tf
   w = ray_w * depth + offset_w + tf.constant(PROJECTION_EPSILON, dtype=dtype)
   x = tf.reshape(u / w, shape[:3])  # [B, H, W]
   y = tf.reshape(v / w, shape[:3])  # [B, H, W]
+  if padding == 'border':
+    source_shape = tf.shape(image_source)
+    x = tf.clip_by_value(x, 0.0, tf.cast(source_shape[2] - 1, dtype))
+    y = tf.clip_by_value(y, 0.0, tf.cast(source_shape[1] - 1, dtype))
+    mask_edge_rule = 'inclusive'  # The last row and column are inside.
+  elif padding != 'zeros':
+    raise ValueError(f"padding={padding!r} is not one of 'zeros', 'border'")
   return sampling.bilinear_sample_xy(image_source, x, y, mask_edge_rule, corners_source)

@@ -363,7 +363,8 @@ def compute_losses(image_stack: tf.Tensor, disparities: Sequence[Sequence[tf.Ten
       target = frame(j, warp_scale)
       warped, mask = projection.inverse_warp(
           frame(i, warp_scale), target_depth(j, s), matrices[i, j], intrinsics[:, warp_scale],
-          intrinsics_inv[:, warp_scale], config.mask_edge_rule, corners(i, warp_scale))
+          intrinsics_inv[:, warp_scale], config.mask_edge_rule, corners(i, warp_scale),
+          config.warp_padding)
       l1_terms, term_maps = photometric.reconstruction_loss(warped, target, mask)
       l1_error = term_maps['error']
       maps[f'warped/{key}'] = warped
