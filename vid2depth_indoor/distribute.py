@@ -107,8 +107,13 @@ def task(strategy: tf.distribute.Strategy):
 
 
 def is_chief(strategy: tf.distribute.Strategy) -> bool:
+  """The task that writes: TF_CONFIG's 'chief' if the cluster has one, else worker 0."""
   task_type, task_id = task(strategy)
-  return task_type == 'chief' or (task_type == 'worker' and task_id == 0)
+  if task_type == 'chief':
+    return True
+  resolver = getattr(strategy, 'cluster_resolver', None)
+  has_chief = resolver is not None and 'chief' in resolver.cluster_spec().as_dict()
+  return task_type == 'worker' and task_id == 0 and not has_chief
 
 
 def describe(strategy: tf.distribute.Strategy, train: config_lib.TrainConfig,
