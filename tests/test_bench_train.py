@@ -1,0 +1,52 @@
+"""scripts/bench_train.py's comparison lines: the anchor before and after ours, and the 3D-loss
+ratio, from one tiny run (64x32, one timed step) with a stand-in anchor that prints the anchor's
+line (the real one needs PyTorch, which the project does not install)."""
+
+import os
+import re
+import subprocess
+import sys
+
+from tests.conftest import REPO_ROOT, require_op_library
+
+
+def test_anchor_and_icp_ratios_are_printed_from_one_run(tmp_path):
+  require_op_library('icp')
+  anchor_dir = tmp_path / 'anchors'
+  anchor_dir.mkdir()
+  counter = tmp_path / 'runs'
+  # The stand-in anchor: 2.0 s the first time, 4.0 s the second; it records its thread count.
+  (anchor_dir / 'sfm_train_step.py').write_text(
+      'import os, pathlib, sys\n'
+      f'runs = pathlib.Path({str(counter)!r})\n'
+      'n = len(runs.read_text().split()) if runs.exists() else 0\n'
+      'runs.write_text((runs.read_text() if runs.exists() else "") + '
+      'os.environ["OMP_NUM_THREADS"] + " ")\n'
+      'assert sys.argv[1].endswith("sfmlearner_pytorch") and sys.argv[2:] == ["--steps", "5"]\n'
+      'print(f"sfm step: min 1.5 s, median {2.0 * (n + 1):.1f} s")\n')
+  proc = subprocess.run(
+      [sys.executable, 'scripts/bench_train.py', '--height=32', '--width=64', '--batch_size=1',
+       '--steps=1', '--modes=paper', '--precisions=float32', '--icp_weight=0.1',
+       f'--compare_sfm={sys.executable}', f'--anchor_dir={anchor_dir}'],
+      capture_output=True, text=True, timeout=600, cwd=REPO_ROOT,
+      env=dict(os.environ, TF_CPP_MIN_LOG_LEVEL='2'))
+  assert proc.returncode == 0, proc.stderr[-3000:]
+  out = proc.stdout
+  assert out.startswith('[bench_train] CPU: ')
+  rows = {m.group(1): float(m.group(2)) for m in re.finditer(
+      r'^\| (paper|paper \+ 3D loss 0\.1) \| float32 \| ([0-9.]+) \|', out, re.M)}
+  assert set(rows) == {'paper', 'paper + 3D loss 0.1'}, out
+  ratio = re.search(r'^3D loss \(--icp_weight=0\.1\), paper float32: ([0-9.]+) s against '
+                    r'([0-9.]+) s without: ([0-9.]+)x \(target <= 1\.5x\)$', out, re.M)
+  assert ratio, out
+  assert float(ratio.group(1)) == rows['paper + 3D loss 0.1']
+  assert float(ratio.group(2)) == rows['paper']
+  assert abs(float(ratio.group(3)) - rows['paper + 3D loss 0.1'] / rows['paper']) < 0.02
+  # Ours over the FASTER anchor median (2.0 s of 2.0 and 4.0), the anchor run twice with the
+  # same thread count as TensorFlow's.
+  anchor = re.search(r'^SfMLearner-PyTorch medians before / after: 2\.000 / 4\.000 s; ours / '
+                     r'SfMLearner-PyTorch \(paper float32 median over the faster anchor\): '
+                     r'([0-9.]+) \(target <= 0\.8\)$', out, re.M)
+  assert anchor, out
+  assert abs(float(anchor.group(1)) - rows['paper'] / 2.0) < 0.01
+  assert counter.read_text().split() == [str(len(os.sched_getaffinity(0)))] * 2
