@@ -24,6 +24,7 @@ NUM_SCALES = 4
 LOSS_MODES = ('paper', 'vid2depth')
 SMOOTH_NORMALIZATIONS = ('none', 'mean')
 WARP_PADDINGS = ('zeros', 'border')
+DISP_NORMALIZATIONS = ('none', 'mean')
 PRECISIONS = ('float32', 'mixed_bfloat16')
 BATCH_NORM_MODES = ('inference', 'batch_stats')
 EXPORT_PRECISIONS = ('float32', 'bfloat16')
@@ -352,6 +353,12 @@ class LossConfig:
       out of the L1 and SSIM means, so a pixel can leave the loss by warping out of view, e.g.
       with a huge disparity) or 'border' (monodepth2's padding_mode='border': coordinates are
       clamped into the source image and every pixel counts; a deviation).
+    disp_normalization: 'none' (the original) or 'mean', Wang et al.'s depth normalisation
+      (CVPR 2018), where every disparity map, each frame and scale, is divided by its own spatial
+      mean before the loss uses it (warps, smoothness, 3D loss), so the loss no longer depends
+      on the disparity's overall scale and that scale cannot drift down during training while
+      pixels stuck at the sigmoid's top (disp_scaling + min_disp) stretch the contrast; a
+      deviation. The networks and inference are unchanged (depth is median-scaled anyway).
   """
   loss_mode: str = 'paper'
   reconstr_weight: float = 0.85
@@ -367,10 +374,12 @@ class LossConfig:
   min_reprojection: bool = False
   automask: bool = False
   warp_padding: str = 'zeros'
+  disp_normalization: str = 'none'
 
   def __post_init__(self):
     _check_choice('loss_mode', self.loss_mode, LOSS_MODES)
     _check_choice('warp_padding', self.warp_padding, WARP_PADDINGS)
+    _check_choice('disp_normalization', self.disp_normalization, DISP_NORMALIZATIONS)
     _check_choice('ssim_mask_pool', self.ssim_mask_pool, ('avg', 'min'))
     _check_choice('mask_edge_rule', self.mask_edge_rule, ('original', 'inclusive'))
     _check_choice('inverse_motion', self.inverse_motion, ('negate', 'matrix'))

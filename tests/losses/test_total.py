@@ -326,3 +326,38 @@ def test_border_padding_closes_the_out_of_view_escape(levers):
   assert holed_zeros < flat_zeros  # the escape: the blob leaves the loss
   # Border padding counts what zero padding drops: more so with the blob out of view.
   assert holed_border - holed_zeros > flat_border - flat_zeros > 0
+
+
+@pytest.mark.parametrize('mode', ['paper', 'vid2depth'])
+def test_disp_normalization_mean_is_the_loss_of_mean_one_maps_and_scale_free(mode):
+  # --disp_normalization=mean (Wang et al. 2018): the loss of the raw maps equals the default
+  # loss of every map divided by its own per-image mean (numpy), and so does not change when
+  # each frame's maps are multiplied by any per-image factor, which the default loss does.
+  stack, disparities, ego = _inputs(5)
+  k, k_inv = _intrinsics()
+  levers = dict(loss_mode=mode, smooth_weight=0.1, min_reprojection=True, automask=True)
+  normalised_cfg = config.LossConfig(disp_normalization='mean', **levers)
+  default_cfg = config.LossConfig(**levers)
+  by_mean = [[d / d.mean(axis=(1, 2, 3), keepdims=True) for d in frame] for frame in disparities]
+  rng = np.random.default_rng(6)
+  factors = [rng.uniform(0.2, 5.0, (B, 1, 1, 1)).astype(np.float32) for _ in disparities]
+  scaled = [[d * c for d in frame] for frame, c in zip(disparities, factors)]
+
+  def terms(disp, cfg):
+    out = total.compute_losses(stack, disp, ego, k, k_inv, cfg)
+    return {name: float(value) for name, value in out.terms.items()} | {'total': float(out.total)}
+
+  normalised = terms(disparities, normalised_cfg)
+  reference = terms(by_mean, default_cfg)
+  for name in ('reconstr', 'ssim', 'smooth', 'total'):
+    assert normalised[name] == pytest.approx(reference[name], rel=2e-5), name
+  # (float32 rounding of the rescaled maps can flip a few pixels' min/auto-mask choices.)
+  assert terms(scaled, normalised_cfg)['total'] == pytest.approx(normalised['total'], rel=2e-4)
+  default_total = terms(disparities, default_cfg)['total']
+  assert abs(terms(scaled, default_cfg)['total'] - default_total) > 1e-3 * default_total
+  assert abs(default_total - normalised['total']) > 1e-3 * default_total
+
+
+def test_disp_normalization_is_checked():
+  with pytest.raises(config.ConfigError, match='disp_normalization'):
+    config.LossConfig(disp_normalization='median')

@@ -257,6 +257,10 @@ def compute_losses(image_stack: tf.Tensor, disparities: Sequence[Sequence[tf.Ten
   image_stack, disparities, egomotion, intrinsics, intrinsics_inv = _check_inputs(
       image_stack, disparities, egomotion, intrinsics, intrinsics_inv, legacy_mode)
   seq_length, num_scales = len(disparities), len(disparities[0])
+  if config.disp_normalization == 'mean':
+    # Wang et al.'s depth normalisation (LossConfig.disp_normalization): each map over its mean.
+    disparities = [[d / tf.reduce_mean(d, axis=[1, 2, 3], keepdims=True) for d in per_frame]
+                   for per_frame in disparities]
   paper_mode = config.loss_mode == 'paper'
   use_ssim = config.ssim_weight > 0
   use_smooth = config.smooth_weight > 0
