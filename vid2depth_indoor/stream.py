@@ -194,7 +194,7 @@ class Reader(threading.Thread):
       self.error = e
     finally:
       self.capture.release()
-      if self.camera:
+      if self.camera or self.stop.is_set():  # Stopped: the consumer may be gone, never block.
         self._put_dropping_oldest(_END)
       else:
         self.frames.put(_END)
@@ -436,6 +436,9 @@ def main(argv):
   finally:
     if reader is not None:
       reader.stop.set()
+      # Joined before exit: a daemon thread still inside OpenCV while the interpreter shuts
+      # down (after an error line) could crash the process (seen once in CI under load).
+      reader.join(timeout=10.0)
     if writer is not None:
       writer.batches.put(_END)
       writer.join()
