@@ -69,7 +69,7 @@ def test_the_train_flagfile_parses_into_a_config():
                        capture_output=True, text=True).stdout.split()
   train = _values(TRAIN_FLAGS)
   assert out[:2] == [train['img_width'], train['img_height']]
-  assert out[2:4] == ['True', 'True']
+  assert out[2:4] == [str('min_reprojection' in train), str('automask' in train)]
   assert out[4] == train['smooth_normalization']
   assert float(out[5]) == float(train['batch_norm_decay'])
   assert int(out[6]) == int(train['train_steps'])
