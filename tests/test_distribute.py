@@ -27,6 +27,20 @@ ENV = dict(os.environ, TF_CPP_MIN_LOG_LEVEL='2')
 SIZE = ['--img_height=32', '--img_width=64', '--batch_size=2']
 
 
+@pytest.mark.parametrize('cluster,task_type,task_id,chief,name', [
+    ({'worker': ['a:1', 'b:2']}, 'worker', 0, True, 'the chief (worker 0)'),
+    ({'worker': ['a:1', 'b:2']}, 'worker', 1, False, 'the chief (worker 0)'),
+    ({'chief': ['c:0'], 'worker': ['a:1']}, 'worker', 0, False, 'the chief task'),
+    ({'chief': ['c:0'], 'worker': ['a:1']}, 'chief', 0, True, 'the chief task'),
+])
+def test_the_writing_task_follows_tf_config(cluster, task_type, task_id, chief, name):
+  resolver = tf.distribute.cluster_resolver.SimpleClusterResolver(
+      tf.train.ClusterSpec(cluster), task_type=task_type, task_id=task_id)
+  strategy = type('Strategy', (), {'cluster_resolver': resolver})()
+  assert distribute.is_chief(strategy) == chief
+  assert distribute.chief_name(strategy) == name
+
+
 def test_config_rejects_unknown_strategy_and_cpu_replicas_without_mirrored():
   with pytest.raises(config_lib.ConfigError, match="distribution_strategy='tpu' is not one of"):
     config_lib.TrainConfig(distribution_strategy='tpu')

@@ -25,6 +25,8 @@ _CHOICES = {
     'inverse_motion': ('negate', 'matrix'),
     'icp_decomposition': ('original', 'exact'),
     'smooth_normalization': config_lib.SMOOTH_NORMALIZATIONS,
+    'disp_activation': config_lib.DISP_ACTIVATIONS,
+    'learning_rate_decay': config_lib.LEARNING_RATE_DECAYS,
     'flip_mode': ('mirror', 'direct'),
     'member_normalization': ('none', 'median'),
     'combine': ('mean', 'pp'),
@@ -83,6 +85,17 @@ def fail(message: str, code: int = 1) -> None:
   sys.stderr.write(f'error: {message}\n')
   sys.stderr.flush()
   sys.exit(code)
+
+
+def fail_at_once(message: str, code: int = 1) -> None:
+  """fail(), but without the interpreter's shutdown: for programs that stop while TensorFlow's
+  own threads (a tf.data prefetch, a summary writer) are still live, where tearing down the
+  interpreter under them has aborted the process (SIGABRT, exit -6, after the work was saved).
+  Callers have already written everything that must survive (checkpoints, summaries)."""
+  sys.stdout.flush()
+  sys.stderr.write(f'error: {message}\n')
+  sys.stderr.flush()
+  os._exit(code)  # pylint: disable=protected-access
 
 
 def reject_extra_arguments(argv) -> None:

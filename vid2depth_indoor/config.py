@@ -25,6 +25,8 @@ LOSS_MODES = ('paper', 'vid2depth')
 SMOOTH_NORMALIZATIONS = ('none', 'mean')
 WARP_PADDINGS = ('zeros', 'border')
 DISP_NORMALIZATIONS = ('none', 'mean')
+DISP_ACTIVATIONS = ('sigmoid', 'centered_sigmoid')
+LEARNING_RATE_DECAYS = ('none', 'cosine')
 PRECISIONS = ('float32', 'mixed_bfloat16')
 BATCH_NORM_MODES = ('inference', 'batch_stats')
 EXPORT_PRECISIONS = ('float32', 'bfloat16')
@@ -291,6 +293,13 @@ class ModelConfig:
       disp_scaling * sigmoid + min_disp, so it also sets the starting disparity (about
       min_disp + disp_scaling / 2 at initialisation).
     min_disp: disparity offset (MIN_DISP); disparity lies in (min_disp, min_disp + disp_scaling).
+    disp_activation: 'sigmoid' (the original's heads) or 'centered_sigmoid', an indoor lever:
+      each head's logits minus their per-image spatial mean, then the sigmoid. With
+      --disp_normalization=mean the loss does not see the disparity's overall scale, and the
+      sigmoid heads drifted up against their top (5.1-10.0), which caps the contrast; centred
+      logits keep each map's mean logit at 0 (its typical disparity near
+      min_disp + disp_scaling / 2). (An exp head, start * exp(logits), was tried first: its
+      logits span +-30 at initialisation on real frames and the first gradient was NaN.)
     egomotion_scaling: factor on the pose net's mean-pooled output (0.01 in vid2depth).
     batch_norm_decay: slim batch-norm moving-average decay (Keras momentum); a lower decay lets
       the moving averages follow the batch statistics within a short run.
@@ -302,6 +311,7 @@ class ModelConfig:
   precision: str = 'float32'
   disp_scaling: float = 10.0
   min_disp: float = 0.01
+  disp_activation: str = 'sigmoid'
   egomotion_scaling: float = 0.01
   batch_norm_decay: float = 0.999
   batch_norm_epsilon: float = 0.001
@@ -313,6 +323,7 @@ class ModelConfig:
            f'disp_scaling={self.disp_scaling} and min_disp={self.min_disp} must be > 0 (and '
            'finite)')
     _check(0.0 < self.batch_norm_decay < 1.0, 'batch_norm_decay must lie in (0, 1)')
+    _check_choice('disp_activation', self.disp_activation, DISP_ACTIVATIONS)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -400,6 +411,9 @@ class TrainConfig:
     train_steps: total steps; a resumed run continues up to this count.
     epochs: if > 0, train this many epochs instead (steps = epochs * steps_per_epoch).
     learning_rate: Adam learning rate (2e-4, paper and vid2depth).
+    learning_rate_decay: 'none' (the original: constant) or 'cosine': from learning_rate down to
+      0 over the run's steps (Loshchilov and Hutter's cosine schedule without restarts), so
+      that the last checkpoint is a settled one rather than one noisy step of Adam.
     beta1: Adam beta1.
     beta2: Adam beta2.
     adam_epsilon: 1e-8, TF1's Adam default (Keras' default is 1e-7).
@@ -427,6 +441,7 @@ class TrainConfig:
   train_steps: int = 200000
   epochs: int = 0
   learning_rate: float = 2e-4
+  learning_rate_decay: str = 'none'
   beta1: float = 0.9
   beta2: float = 0.999
   adam_epsilon: float = 1e-8
@@ -443,6 +458,7 @@ class TrainConfig:
 
   def __post_init__(self):
     _check_choice('distribution_strategy', self.distribution_strategy, DISTRIBUTION_STRATEGIES)
+    _check_choice('learning_rate_decay', self.learning_rate_decay, LEARNING_RATE_DECAYS)
     _check(self.cpu_replicas >= 0, f'cpu_replicas={self.cpu_replicas} must be >= 0')
     _check(self.cpu_replicas == 0 or self.distribution_strategy == 'mirrored',
            f'cpu_replicas={self.cpu_replicas} needs --distribution_strategy=mirrored (it is '

@@ -111,9 +111,17 @@ def is_chief(strategy: tf.distribute.Strategy) -> bool:
   task_type, task_id = task(strategy)
   if task_type == 'chief':
     return True
+  return task_type == 'worker' and task_id == 0 and not _has_chief_task(strategy)
+
+
+def _has_chief_task(strategy: tf.distribute.Strategy) -> bool:
   resolver = getattr(strategy, 'cluster_resolver', None)
-  has_chief = resolver is not None and 'chief' in resolver.cluster_spec().as_dict()
-  return task_type == 'worker' and task_id == 0 and not has_chief
+  return resolver is not None and 'chief' in resolver.cluster_spec().as_dict()
+
+
+def chief_name(strategy: tf.distribute.Strategy) -> str:
+  """How progress lines name the task that writes: 'the chief task' or 'the chief (worker 0)'."""
+  return 'the chief task' if _has_chief_task(strategy) else 'the chief (worker 0)'
 
 
 def describe(strategy: tf.distribute.Strategy, train: config_lib.TrainConfig,

@@ -49,7 +49,8 @@ class Vid2DepthModel(keras.Model):
     self.seq_length = experiment.data.seq_length
     self.depth_net = depth_net_lib.DepthNet(
         disp_scaling=m.disp_scaling, min_disp=m.min_disp, batch_norm_decay=m.batch_norm_decay,
-        batch_norm_epsilon=m.batch_norm_epsilon, weight_decay=m.weight_decay)
+        batch_norm_epsilon=m.batch_norm_epsilon, weight_decay=m.weight_decay,
+        disp_activation=m.disp_activation)
     self.egomotion_net = egomotion_net_lib.EgomotionNet(
         seq_length=self.seq_length, legacy_mode=m.legacy_mode,
         egomotion_scaling=m.egomotion_scaling, batch_norm_decay=m.batch_norm_decay,
@@ -154,13 +155,22 @@ class Vid2DepthModel(keras.Model):
     return [self.loss_tracker]
 
 
-def make_optimizer(train: config_lib.TrainConfig) -> keras.optimizers.Optimizer:
+def make_optimizer(train: config_lib.TrainConfig,
+                   total_steps: int = 0) -> keras.optimizers.Optimizer:
   """Adam with TF1's epsilon 1e-8 (Keras' default is 1e-7; spec section 9.6).
 
   Keras' Adam uses the same "epsilon hat" update as TF1's AdamOptimizer:
   lr_t = lr * sqrt(1 - b2^t) / (1 - b1^t); w -= lr_t * m / (sqrt(v) + eps).
+  With train.learning_rate_decay='cosine', lr at step t (the optimizer's iteration count, which
+  checkpoints keep, so a resumed run continues the schedule) is
+  learning_rate * 0.5 * (1 + cos(pi * min(t, total_steps) / total_steps)).
   """
-  return keras.optimizers.Adam(learning_rate=train.learning_rate, beta_1=train.beta1,
+  learning_rate = train.learning_rate
+  if train.learning_rate_decay == 'cosine':
+    if total_steps < 1:
+      raise ValueError(f'learning_rate_decay=cosine needs the run\'s step count, got {total_steps}')
+    learning_rate = keras.optimizers.schedules.CosineDecay(train.learning_rate, total_steps)
+  return keras.optimizers.Adam(learning_rate=learning_rate, beta_1=train.beta1,
                                beta_2=train.beta2, epsilon=train.adam_epsilon)
 
 

@@ -30,7 +30,8 @@ FLAGS = flags.FLAGS
 
 _DATA_FIELDS = ('data_dir', 'img_height', 'img_width', 'seq_length', 'batch_size', 'flip_images',
                 'augment', 'shuffle_buffer', 'num_parallel_calls')
-_MODEL_FIELDS = ('legacy_mode', 'precision', 'disp_scaling', 'batch_norm_decay')
+_MODEL_FIELDS = ('legacy_mode', 'precision', 'disp_scaling', 'batch_norm_decay',
+                 'disp_activation')
 app_flags.define_flags(config_lib.DataConfig, _DATA_FIELDS)
 app_flags.define_flags(config_lib.ModelConfig, _MODEL_FIELDS)
 app_flags.define_flags(config_lib.LossConfig)
@@ -68,9 +69,10 @@ def main(argv):
   try:
     result = train_lib.train(experiment)
   except train_lib.TrainingError as e:
-    app_flags.fail(str(e))
-  except KeyboardInterrupt:
-    app_flags.fail('interrupted; rerun the same command to resume from the saved checkpoint', 130)
+    app_flags.fail_at_once(str(e))
+  except KeyboardInterrupt:  # train_lib saved (or had nothing to save) before re-raising.
+    app_flags.fail_at_once('interrupted; rerun the same command to resume from the saved '
+                           'checkpoint', 130)
   print(f'final losses: ' + ' '.join(f'{k}={v:.4f}' for k, v in result.last_terms.items()))
 
 

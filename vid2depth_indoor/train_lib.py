@@ -399,7 +399,7 @@ def train(experiment: config_lib.ExperimentConfig, log: LogFn = print,
   set_seeds(t.seed)
   with strategy.scope():
     model = checkpoints.build_model(experiment)
-    optimizer = model_lib.make_optimizer(t)
+    optimizer = model_lib.make_optimizer(t, goal)
     model.compile(optimizer=optimizer)
     optimizer.build(model.trainable_variables)
     step = tf.Variable(0, dtype=tf.int64, trainable=False, name='global_step')
@@ -551,8 +551,8 @@ def train(experiment: config_lib.ExperimentConfig, log: LogFn = print,
   if not chief:
     distribute.remove_worker_dir(strategy, save_dir, checkpoint_dir)
     result.last_checkpoint = None
-    log(f'done at step {current}; the chief (worker 0) writes the checkpoints into '
-        f'{checkpoint_dir}')
+    log(f'done at step {current}; {distribute.chief_name(strategy)} writes the checkpoints '
+        f'into {checkpoint_dir}')
     return result
   log(f'done at step {current}; checkpoint {result.last_checkpoint}')
   return result

@@ -289,13 +289,16 @@ def test_flags_reach_compute_losses(monkeypatch):
   code = ('from vid2depth_indoor import train; '
           'train.FLAGS(["train", "--data_dir=d", "--checkpoint_dir=c", "--min_reprojection", '
           '"--automask", "--disp_scaling=2", "--batch_norm_decay=0.9", "--img_height=32", '
-          '"--img_width=64"]); print(train.experiment_from_flags().to_json())')
+          '"--img_width=64", "--disp_activation=centered_sigmoid", '
+          '"--learning_rate_decay=cosine"]); print(train.experiment_from_flags().to_json())')
   proc = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,
                         timeout=120, cwd=REPO_ROOT, env=dict(os.environ, TF_CPP_MIN_LOG_LEVEL='3'))
   assert proc.returncode == 0, proc.stderr[-2000:]
   experiment = config.ExperimentConfig.from_json(proc.stdout)
   assert experiment.loss.min_reprojection and experiment.loss.automask
   assert experiment.model.disp_scaling == 2.0 and experiment.model.batch_norm_decay == 0.9
+  assert experiment.model.disp_activation == 'centered_sigmoid'
+  assert experiment.train.learning_rate_decay == 'cosine'
   assert not config.LossConfig().min_reprojection and not config.LossConfig().automask
   # ... -> the model's loss -> total.compute_losses.
   from vid2depth_indoor import model as model_lib  # pylint: disable=import-outside-toplevel

@@ -87,8 +87,9 @@ def test_rejects_sizes_not_divisible_by_16(net):
     net(tf.zeros([1, 32, 64, 4]))
 
 
-def _reference_disp_net(image, weights):
-  """disp_net written from the spec table with plain tf.nn ops and training-mode batch norm."""
+def _reference_disp_net(image, weights, centered=False):
+  """disp_net written from the spec table with plain tf.nn ops and training-mode batch norm
+  (centered: every head's logits minus their per-image spatial mean, the indoor lever)."""
 
   def w(name, kind):
     return weights[f'{PREFIX}/{name}/{kind}']
@@ -109,6 +110,8 @@ def _reference_disp_net(image, weights):
 
   def head(x, name):
     logits = tf.nn.conv2d(x, w(name, 'weights'), 1, 'SAME') + w(name, 'biases')
+    if centered:
+      logits -= tf.reduce_mean(logits, axis=[1, 2], keepdims=True)
     return tf.sigmoid(logits) * 10.0 + 0.01
 
   def like(x, ref):
@@ -140,9 +143,10 @@ def _reference_disp_net(image, weights):
   return [head(i1, 'disp1'), d2, d3, d4]
 
 
-@pytest.mark.parametrize('height,width', [(32, 64), (128, 416)])
-def test_matches_functional_reference_of_the_spec(height, width):
-  net = DepthNet()
+@pytest.mark.parametrize('height,width,activation', [(32, 64, 'sigmoid'), (128, 416, 'sigmoid'),
+                                                    (32, 64, 'centered_sigmoid')])
+def test_matches_functional_reference_of_the_spec(height, width, activation):
+  net = DepthNet(disp_activation=activation)
   names = tf1_variable_map(net)
   rng = np.random.default_rng(0)
   for name, var in names.items():
@@ -152,10 +156,33 @@ def test_matches_functional_reference_of_the_spec(height, width):
   image = rng.uniform(size=(2, height, width, 3)).astype(np.float32)
   ours = net(image, training=True)
   ref = _reference_disp_net(tf.constant(image), {k: tf.convert_to_tensor(v)
-                                                 for k, v in names.items()})
+                                                 for k, v in names.items()},
+                            centered=activation == 'centered_sigmoid')
   for s, (a, b) in enumerate(zip(ours, ref)):
     np.testing.assert_allclose(a.numpy(), b.numpy(), rtol=2e-3, atol=2e-3, err_msg=f'scale {s}')
     assert float(tf.math.reduce_std(b)) > 1e-3  # a non-trivial comparison
+
+
+def test_centered_sigmoid_ignores_a_uniform_shift_of_the_logits(net):
+  centered = DepthNet(disp_activation='centered_sigmoid')
+  centered.build()
+  for a, b in zip(centered.variables, net.variables):
+    a.assign(b)
+  image = tf.random.uniform([2, 32, 64, 3], seed=5)
+  plain = net(image, training=False)
+  ours = centered(image, training=False)
+  assert not np.allclose(ours[0].numpy(), plain[0].numpy(), atol=1e-3)
+  # A shift of every head's bias moves the original maps, not the centred ones.
+  for name in HEADS:
+    getattr(centered, name).conv.bias.assign_add([3.0])
+    getattr(net, name).conv.bias.assign_add([3.0])
+  for a, b in zip(centered(image, training=False), ours):
+    np.testing.assert_allclose(a.numpy(), b.numpy(), rtol=1e-5, atol=1e-5)
+  assert not np.allclose(net(image, training=False)[0].numpy(), plain[0].numpy(), atol=1e-3)
+  for name in HEADS:
+    getattr(net, name).conv.bias.assign_add([-3.0])
+  with pytest.raises(ValueError, match='centered_sigmoid'):
+    DepthNet(disp_activation='exp')
 
 
 def test_training_flag_controls_batch_norm(net):

@@ -58,6 +58,10 @@ class DepthNet(keras.Model):
 
   Every head is sigmoid(conv) * disp_scaling + min_disp, so disparity lies in
   (min_disp, min_disp + disp_scaling) = (0.01, 10.01) by default and depth = 1 / disparity.
+  With disp_activation='centered_sigmoid' (an indoor lever, not the original) each head's
+  logits lose their per-image spatial mean before the sigmoid: a uniform shift of the logits,
+  which a scale-free loss (--disp_normalization=mean) does not see, can then no longer push the
+  whole map against the sigmoid's top and squeeze its contrast.
   Under a mixed_bfloat16 policy the convolutions compute in bfloat16; each head's logits are
   cast to float32 before the sigmoid, so every output is float32.
 
@@ -67,7 +71,8 @@ class DepthNet(keras.Model):
 
   def __init__(self, disp_scaling: float = 10.0, min_disp: float = 0.01,
                batch_norm_decay: float = 0.999, batch_norm_epsilon: float = 1e-3,
-               weight_decay: float = 0.05, name: str = 'depth_net'):
+               weight_decay: float = 0.05, disp_activation: str = 'sigmoid',
+               name: str = 'depth_net'):
     """Creates the layers (variables are created on the first call or `build`).
 
     Args:
@@ -76,11 +81,17 @@ class DepthNet(keras.Model):
       batch_norm_decay: slim batch-norm decay (Keras momentum).
       batch_norm_epsilon: slim batch-norm epsilon.
       weight_decay: WEIGHT_REG of slim's l2_regularizer (only reflected in `self.losses`).
+      disp_activation: 'sigmoid' (the original) or 'centered_sigmoid' (see the class
+        docstring).
       name: Keras name.
     """
     super().__init__(name=name)
     self.disp_scaling = float(disp_scaling)
     self.min_disp = float(min_disp)
+    if disp_activation not in ('sigmoid', 'centered_sigmoid'):
+      raise ValueError(f'disp_activation={disp_activation!r}: expected sigmoid or '
+                       'centered_sigmoid')
+    self.disp_activation = disp_activation
     self._input_channels = {}
     for (layer_name, transposed, kernel, stride, filters, in_channels,
          batch_norm) in LAYER_TABLE:
@@ -99,6 +110,8 @@ class DepthNet(keras.Model):
   def _head(self, layer_name: str, features: tf.Tensor) -> tf.Tensor:
     """sigmoid(conv) * scaling + offset, computed in float32 whatever the policy."""
     logits = tf.cast(getattr(self, layer_name)(features), tf.float32)
+    if self.disp_activation == 'centered_sigmoid':
+      logits -= tf.reduce_mean(logits, axis=[1, 2], keepdims=True)
     return tf.sigmoid(logits) * self.disp_scaling + self.min_disp
 
   def call(self, image: tf.Tensor, training: bool = False) -> List[tf.Tensor]:
