@@ -64,7 +64,8 @@ def test_the_train_flagfile_parses_into_a_config():
       'train.FLAGS(argv)\n'
       'e = train.experiment_from_flags()\n'
       'print(e.data.img_width, e.data.img_height, e.loss.min_reprojection, e.loss.automask,\n'
-      '      e.loss.smooth_normalization, e.model.batch_norm_decay, e.train.train_steps)\n')
+      '      e.loss.smooth_normalization, e.model.batch_norm_decay, e.train.train_steps,\n'
+      '      e.model.disp_activation, e.train.learning_rate_decay, e.loss.disp_normalization)\n')
   out = subprocess.run([sys.executable, '-c', code, TRAIN_FLAGS], cwd=ROOT, check=True,
                        capture_output=True, text=True).stdout.split()
   train = _values(TRAIN_FLAGS)
@@ -73,3 +74,6 @@ def test_the_train_flagfile_parses_into_a_config():
   assert out[4] == train['smooth_normalization']
   assert float(out[5]) == float(train['batch_norm_decay'])
   assert int(out[6]) == int(train['train_steps'])
+  assert out[7:] == [train.get('disp_activation', 'sigmoid'),
+                     train.get('learning_rate_decay', 'none'),
+                     train.get('disp_normalization', 'none')]
