@@ -11,6 +11,7 @@ from typing import Dict, List
 import keras
 import tensorflow as tf
 
+from vid2depth_indoor import config as config_lib
 from vid2depth_indoor.networks import layers
 
 TF1_SCOPE = 'depth_prediction/depth_net'
@@ -88,9 +89,9 @@ class DepthNet(keras.Model):
     super().__init__(name=name)
     self.disp_scaling = float(disp_scaling)
     self.min_disp = float(min_disp)
-    if disp_activation not in ('sigmoid', 'centered_sigmoid'):
-      raise ValueError(f'disp_activation={disp_activation!r}: expected sigmoid or '
-                       'centered_sigmoid')
+    if disp_activation not in config_lib.DISP_ACTIVATIONS:
+      raise ValueError(f'disp_activation={disp_activation!r}: expected one of '
+                       f'{", ".join(config_lib.DISP_ACTIVATIONS)}')
     self.disp_activation = disp_activation
     self._input_channels = {}
     for (layer_name, transposed, kernel, stride, filters, in_channels,
