@@ -13,6 +13,13 @@ exit code. No pytest plugin is needed.
 Arguments naming test files or folders run as one plain pytest process (no sharding), as do
 VID2DEPTH_TEST_SHARDS=1 runs. Exit code: the first non-zero code of a shard that failed; a shard
 that collected nothing (code 5) fails only when every shard collected nothing.
+
+Disk: the suite's checkpoints and SavedModels go under one temporary folder (TMPDIR, default
+/tmp). A passing test's folder goes when it ends and a module's fixtures' when the module ends
+(tests/conftest.py); the folder itself goes when the run ends, except the folders of failed tests
+when a shard failed (their paths are in the failure report). Folders left by earlier runs whose
+runner is gone are removed first, and a run refuses to start, in one line, with less free disk
+than MIN_FREE_GIB there (measured peak: see README, Tests).
 """
 
 from __future__ import annotations
@@ -30,6 +37,9 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 SECONDS_FILE = os.path.join(ROOT, 'tests', 'file_seconds.txt')
 DEFAULT_SECONDS = 5.0
 NO_TESTS = 5
+TMP_PREFIX = 'vid2depth_tests_'
+OWNER_FILE = 'runner.pid'
+MIN_FREE_GIB = float(os.environ.get('VID2DEPTH_TEST_MIN_FREE_GIB', '6'))
 
 
 def test_files(root: str = ROOT) -> List[str]:
@@ -85,6 +95,44 @@ def default_shards() -> int:
   return 2 if (os.cpu_count() or 1) >= 2 else 1
 
 
+def _alive(pid: int) -> bool:
+  try:
+    os.kill(pid, 0)
+  except ProcessLookupError:
+    return False
+  except PermissionError:
+    return True
+  return True
+
+
+def stale_folders(root: str) -> List[str]:
+  """Earlier runs' temporary folders under root whose runner process is gone.
+
+  A folder counts as stale when its runner.pid names no live process, or when it has no
+  runner.pid (runs before this file existed) and was last changed over a day ago.
+  """
+  stale = []
+  for path in sorted(glob.glob(os.path.join(root, TMP_PREFIX + '*'))):
+    owner = os.path.join(path, OWNER_FILE)
+    try:
+      with open(owner) as f:
+        pid = int(f.read().strip())
+      if not _alive(pid):
+        stale.append(path)
+    except (OSError, ValueError):
+      try:
+        if time.time() - os.path.getmtime(path) > 86400:
+          stale.append(path)
+      except OSError:
+        pass
+  return stale
+
+
+def free_gib(path: str) -> float:
+  import shutil  # pylint: disable=import-outside-toplevel
+  return shutil.disk_usage(path).free / 2**30
+
+
 def _pump(stream, prefix: str, lock: threading.Lock) -> None:
   for line in iter(stream.readline, ''):
     with lock:
@@ -97,8 +145,21 @@ def main(argv: Sequence[str]) -> int:
   shards = default_shards()
   if shards == 1 or names_tests(args):
     return subprocess.call([sys.executable, '-m', 'pytest', *args], cwd=ROOT)
+  import shutil  # pylint: disable=import-outside-toplevel
   plan = split(test_files(), read_seconds(), shards)
-  tmp = tempfile.mkdtemp(prefix='vid2depth_tests_')
+  root = tempfile.gettempdir()
+  for path in stale_folders(root):
+    print(f'scripts/test.sh: removing {path}, left by an earlier run that has ended', flush=True)
+    shutil.rmtree(path, ignore_errors=True)
+  free = free_gib(root)
+  if free < MIN_FREE_GIB:
+    print(f'scripts/test.sh: error: {root} has {free:.1f} GiB free and the suite needs about '
+          f'{MIN_FREE_GIB:g} GiB there at its peak; free disk space or point TMPDIR at a disk '
+          'with room', file=sys.stderr, flush=True)
+    return 1
+  tmp = tempfile.mkdtemp(prefix=TMP_PREFIX)
+  with open(os.path.join(tmp, OWNER_FILE), 'w') as f:
+    f.write(str(os.getpid()))
   lock = threading.Lock()
   procs, pumps = [], []
   started = time.time()
@@ -126,8 +187,10 @@ def main(argv: Sequence[str]) -> int:
   print(f'scripts/test.sh: shard exit codes {codes} -> {code}, '
         f'{time.time() - started:.0f} s wall', flush=True)
   if code == 0:
-    import shutil  # pylint: disable=import-outside-toplevel
     shutil.rmtree(tmp, ignore_errors=True)
+  else:  # Only failed tests' folders are left; the next run removes them (stale_folders).
+    print(f'scripts/test.sh: the failed tests\' folders stay under {tmp} until the next run',
+          flush=True)
   return code
 
 

@@ -8,6 +8,7 @@ comes from VID2DEPTH_SHARED_DATA (default: ../shared/data beside the repository)
 import gc
 import os
 import pathlib
+import shutil
 import sys
 
 import pytest
@@ -60,6 +61,26 @@ def require_op_library(family: str):
     return load_op_library(family)
   except OpLibraryError as e:
     missing_resource(str(e))
+
+
+@pytest.fixture(scope='module')
+def module_tmp(tmp_path_factory):
+  """mktemp(name) for module-scoped fixtures; the folders go when the module's tests end.
+
+  A test's own tmp_path goes when it passes (pytest.ini: tmp_path_retention_policy = failed);
+  without this, every module's checkpoints and SavedModels (hundreds of MB each) would stay on
+  disk until the session ends, and the suite would need tens of GB of free disk.
+  """
+  made = []
+
+  def mktemp(name: str) -> pathlib.Path:
+    path = tmp_path_factory.mktemp(name)
+    made.append(path)
+    return path
+
+  yield mktemp
+  for path in made:
+    shutil.rmtree(path, ignore_errors=True)
 
 
 # ----------------------------------------------------------------------------------------------

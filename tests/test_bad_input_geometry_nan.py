@@ -129,12 +129,12 @@ def test_train_step_applies_no_update_when_a_gradient_is_not_finite(synthetic_da
 
 
 @pytest.fixture(scope='module')
-def diverged_run(synthetic_data_dir, tmp_path_factory):
+def diverged_run(synthetic_data_dir, module_tmp):
   """A run whose gradients become NaN at step 3 while every loss term stays finite.
 
   Returns (checkpoint dir, experiment, the TrainingDivergedError message).
   """
-  run_dir = tmp_path_factory.mktemp('diverged') / 'run'
+  run_dir = module_tmp('diverged') / 'run'
   original = model_lib.total_loss.compute_losses
   calls = tf.Variable(0.0)
 
@@ -190,10 +190,10 @@ def test_save_refuses_non_finite_variables(synthetic_data_dir, tmp_path):
 
 
 @pytest.fixture(scope='module')
-def nan_checkpoint_dir(diverged_run, tmp_path_factory):
+def nan_checkpoint_dir(diverged_run, module_tmp):
   """diverged_run's directory plus model-3 with a NaN kernel (as the old code saved one)."""
   run_dir, experiment, _ = diverged_run
-  directory = str(tmp_path_factory.mktemp('nan_ckpt') / 'run')
+  directory = str(module_tmp('nan_ckpt') / 'run')
   shutil.copytree(run_dir, directory)
   experiment = config_lib.replace(
       experiment, train=config_lib.replace(experiment.train, checkpoint_dir=directory))
@@ -236,9 +236,9 @@ def test_resume_refuses_nan_checkpoint_naming_last_finite_one(nan_checkpoint_dir
 
 
 @pytest.fixture(scope='module')
-def nan_member_dir(tmp_path_factory):
+def nan_member_dir(module_tmp):
   """A SavedModel whose depth signature has a NaN variable (disparity NaN everywhere)."""
-  return fake_member_dir(tmp_path_factory.mktemp('nan_member') / 'member', offset=float('nan'),
+  return fake_member_dir(module_tmp('nan_member') / 'member', offset=float('nan'),
                          gain=0.5, slope=0.01)
 
 

@@ -84,9 +84,9 @@ def _copy_tree(src, dst):
 
 
 @pytest.fixture(scope='module')
-def world(tmp_path_factory):
+def world(module_tmp):
   """{name: path} of the inputs the cases refer to as {name}."""
-  root = tmp_path_factory.mktemp('matrix')
+  root = module_tmp('matrix')
   w = {'out': str(root / 'out'), 'nope': str(root / 'does_not_exist')}
   seq = fakes.write_sequence(root / 'seq', 12)
   data = root / 'data'
@@ -613,7 +613,7 @@ def test_every_program_and_class_is_covered():
 # The SavedModel signatures, in-process, with wrong shapes and dtypes.
 
 @pytest.fixture(scope='module')
-def loaded(tmp_path_factory):
+def loaded(module_tmp):
   """A tiny 64x32, seq_length 3 export, loaded. TensorFlow is imported here, not at module
   level: once it is loaded, conftest's per-test clean-up costs about 0.6 s a test."""
   from vid2depth_indoor import export_lib  # pylint: disable=import-outside-toplevel
@@ -622,7 +622,7 @@ def loaded(tmp_path_factory):
       data=config_lib.DataConfig(img_height=32, img_width=64, seq_length=3))
   model = train_lib.build_model(experiment)
   export_dir = export_lib.export_saved_model(model, experiment,
-                                             str(tmp_path_factory.mktemp('sm') / 'sm'))
+                                             str(module_tmp('sm') / 'sm'))
   return export_lib.load(export_dir)
 
 

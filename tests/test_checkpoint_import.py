@@ -65,9 +65,9 @@ def full_variables():
 
 
 @pytest.fixture(scope='module')
-def full_checkpoint(full_variables, tmp_path_factory):
+def full_checkpoint(full_variables, module_tmp):
   """A TF1 checkpoint with both networks (S = 3) and train_op/global_step."""
-  return ref.write_tf1_checkpoint(str(tmp_path_factory.mktemp('tf1_full')), full_variables,
+  return ref.write_tf1_checkpoint(str(module_tmp('tf1_full')), full_variables,
                                   global_step=GLOBAL_STEP)
 
 
@@ -77,8 +77,8 @@ def depth_only_variables():
 
 
 @pytest.fixture(scope='module')
-def depth_only_checkpoint(depth_only_variables, tmp_path_factory):
-  return ref.write_tf1_checkpoint(str(tmp_path_factory.mktemp('tf1_depth')),
+def depth_only_checkpoint(depth_only_variables, module_tmp):
+  return ref.write_tf1_checkpoint(str(module_tmp('tf1_depth')),
                                   depth_only_variables, global_step=None)
 
 

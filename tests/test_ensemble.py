@@ -63,8 +63,8 @@ B = dict(offset=2.0, gain=1.0, slope=0.02)   # flipped-trained
 
 
 @pytest.fixture(scope='module')
-def member_dirs(tmp_path_factory):
-  root = tmp_path_factory.mktemp('members')
+def member_dirs(module_tmp):
+  root = module_tmp('members')
   return (fake_member_dir(root / 'unflipped', **A),
           fake_member_dir(root / 'flipped', **B, flipped=True))
 

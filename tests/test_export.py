@@ -70,9 +70,9 @@ def keras_outputs(model, image, stack, training):
 
 
 @pytest.fixture(scope='module')
-def exports(tiny_model, tmp_path_factory):
+def exports(tiny_model, module_tmp):
   model, experiment = tiny_model
-  root = tmp_path_factory.mktemp('exports')
+  root = module_tmp('exports')
   dirs = {}
   for batch_norm, precision in (('inference', 'float32'), ('inference', 'bfloat16'),
                                 ('batch_stats', 'float32')):
@@ -216,10 +216,10 @@ def test_read_config_errors(tmp_path):
 
 
 @pytest.fixture(scope='module')
-def checkpoint_dir(tiny_model, tmp_path_factory):
+def checkpoint_dir(tiny_model, module_tmp):
   """A checkpoint directory as train.py writes it (checkpoint + config.json)."""
   model, experiment = tiny_model
-  directory = str(tmp_path_factory.mktemp('ckpt'))
+  directory = str(module_tmp('ckpt'))
   config_lib.save_config(experiment, directory)
   step = tf.Variable(0, dtype=tf.int64)
   optimizer = model_lib.make_optimizer(experiment.train)

@@ -58,3 +58,67 @@ def test_runner_end_to_end_fails_when_no_shard_collects_a_test():
                          '-p', 'no:cacheprovider'], cwd=REPO_ROOT, env=env,
                         capture_output=True, text=True, timeout=300)
   assert none.returncode == 5, none.stdout[-3000:]
+
+
+def test_stale_folders_are_those_whose_runner_is_gone(tmp_path):
+  live = tmp_path / (run_tests.TMP_PREFIX + 'live')
+  dead = tmp_path / (run_tests.TMP_PREFIX + 'dead')
+  old = tmp_path / (run_tests.TMP_PREFIX + 'old_without_pid')
+  new = tmp_path / (run_tests.TMP_PREFIX + 'new_without_pid')
+  other = tmp_path / 'not_ours'
+  for d in (live, dead, old, new, other):
+    d.mkdir()
+  (live / run_tests.OWNER_FILE).write_text(str(os.getpid()))
+  child = subprocess.Popen([sys.executable, '-c', 'pass'])
+  child.wait()  # A pid that has just ended (and was reaped).
+  (dead / run_tests.OWNER_FILE).write_text(str(child.pid))
+  two_days_ago = __import__('time').time() - 2 * 86400
+  os.utime(old, (two_days_ago, two_days_ago))
+  (other / run_tests.OWNER_FILE).write_text(str(child.pid))
+  assert run_tests.stale_folders(str(tmp_path)) == [str(dead), str(old)]
+
+
+def test_runner_refuses_in_one_line_without_the_free_disk_it_needs(tmp_path):
+  stale = tmp_path / (run_tests.TMP_PREFIX + 'stale')
+  stale.mkdir()
+  (stale / run_tests.OWNER_FILE).write_text('999999999')  # above Linux's pid_max: never alive
+  env = dict(os.environ, VID2DEPTH_TEST_SHARDS='2', TMPDIR=str(tmp_path),
+             VID2DEPTH_TEST_MIN_FREE_GIB='1e9')
+  result = subprocess.run([sys.executable, 'scripts/run_tests.py', '-q', '-k', 'nothing'],
+                          cwd=REPO_ROOT, env=env, capture_output=True, text=True, timeout=120)
+  assert result.returncode == 1
+  assert f'removing {stale}' in result.stdout and not stale.exists()
+  lines = result.stderr.strip().splitlines()
+  assert len(lines) == 1 and 'GiB free' in lines[0] and 'TMPDIR' in lines[0], result.stderr
+  assert str(tmp_path) in lines[0]
+  assert not list(tmp_path.glob(run_tests.TMP_PREFIX + '*'))  # nothing started
+
+
+def test_module_tmp_folders_go_when_their_module_ends(tmp_path):
+  """A module's fixture folders are gone once its tests end; a failed test's tmp_path stays."""
+  module = tmp_path / 'test_tmp_cleanup_probe.py'
+  module.write_text(
+      'import pytest\n'
+      'PATHS = []\n'
+      '@pytest.fixture(scope="module")\n'
+      'def big(module_tmp):\n'
+      '  p = module_tmp("big")\n'
+      '  (p / "f").write_bytes(b"x" * 1000)\n'
+      '  PATHS.append(p)\n'
+      '  return p\n'
+      'def test_uses(big, tmp_path):\n'
+      '  (tmp_path / "passing").write_text("x")\n'
+      '  assert (big / "f").exists()\n'
+      'def test_fails(tmp_path):\n'
+      '  (tmp_path / "failing").write_text("x")\n'
+      '  assert False\n')
+  (tmp_path / 'conftest.py').write_text(
+      f'import sys\nsys.path.insert(0, {str(REPO_ROOT)!r})\nfrom tests.conftest import module_tmp\n')
+  base = tmp_path / 'base'
+  result = subprocess.run([sys.executable, '-m', 'pytest', '-q', '-p', 'no:cacheprovider',
+                           '-c', str(REPO_ROOT / 'pytest.ini'), f'--basetemp={base}',
+                           '--rootdir', str(tmp_path), str(module)],
+                          cwd=tmp_path, capture_output=True, text=True, timeout=120)
+  assert '1 failed, 1 passed' in result.stdout, result.stdout[-2000:]
+  left = sorted(p.name for p in base.rglob('*') if p.is_file())
+  assert left == ['failing'], left

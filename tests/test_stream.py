@@ -24,9 +24,9 @@ FRAMES = 12
 
 
 @pytest.fixture(scope='module')
-def video(tmp_path_factory):
+def video(module_tmp):
   """12 frames, 80x48, moving stripes (MJPG .avi, which every OpenCV build writes)."""
-  path = str(tmp_path_factory.mktemp('video') / 'input.avi')
+  path = str(module_tmp('video') / 'input.avi')
   writer = cv2.VideoWriter(path, cv2.VideoWriter_fourcc(*'MJPG'), 15.0, (80, 48))
   assert writer.isOpened()
   x = np.arange(80)[None, :, None]

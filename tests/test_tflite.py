@@ -55,7 +55,7 @@ def frames(rgb_dir):
 
 
 @pytest.fixture(scope='module')
-def tiny(tmp_path_factory):
+def tiny(module_tmp):
   """(model, experiment, checkpoint dir, SavedModel dir) of the tiny model."""
   experiment = tiny_experiment()
   train_lib.set_seeds(1)
@@ -63,7 +63,7 @@ def tiny(tmp_path_factory):
   perturb_batch_norm(model)
   kernel = model.depth_net.disp1.conv.kernel
   kernel.assign(kernel * DISP_KERNEL_SCALE)
-  root = tmp_path_factory.mktemp('tiny')
+  root = module_tmp('tiny')
   checkpoint_dir = str(root / 'ckpt')
   config_lib.save_config(experiment, checkpoint_dir)
   step = tf.Variable(0, dtype=tf.int64)
@@ -83,10 +83,10 @@ def reference(tiny, frames):
 
 
 @pytest.fixture(scope='module')
-def tflites(tiny, rgb_dir, tmp_path_factory):
+def tflites(tiny, rgb_dir, module_tmp):
   """{quantisation: .tflite path} of the tiny model (int8 calibrated on 7-Scenes frames)."""
   model, experiment, checkpoint_dir, _ = tiny
-  root = tmp_path_factory.mktemp('tflite')
+  root = module_tmp('tflite')
   paths = {}
   for quantization in QUANTIZATIONS:
     paths[quantization] = str(root / f'depth_{quantization}.tflite')
@@ -232,8 +232,8 @@ def test_export_program_writes_saved_model_and_tflite(tiny, frames, reference, t
 
 
 @pytest.fixture(scope='module')
-def elwf_tflites(member_dirs, tmp_path_factory):
-  root = tmp_path_factory.mktemp('elwf_tflite')
+def elwf_tflites(member_dirs, module_tmp):
+  root = module_tmp('elwf_tflite')
   members = ensemble.load_members(member_dirs)
   paths = {}
   for kind in ('none', 'max'):

@@ -43,21 +43,21 @@ def chosen_frames(val_list):
 
 
 @pytest.fixture(scope='module')
-def val_list(synthetic_data_dir, tmp_path_factory):
+def val_list(synthetic_data_dir, module_tmp):
   """The synthetic test list, with the depth PNG of one validation frame missing."""
   dataset_dir, lines = data_format.read_test_list(str(synthetic_data_dir / 'test.txt'))
   with_depth = [i for i, line in enumerate(lines) if line.depth_path]
   broken = with_depth[len(with_depth) - 1]  # The last frame is always chosen.
   lines[broken] = dataclasses.replace(lines[broken], depth_path='depth/missing.png')
-  path = tmp_path_factory.mktemp('val_list') / 'test.txt'
+  path = module_tmp('val_list') / 'test.txt'
   data_format.write_test_list(str(path), dataset_dir, lines)
   return path
 
 
 @pytest.fixture(scope='module')
-def val_run(synthetic_data_dir, val_list, tmp_path_factory):
+def val_run(synthetic_data_dir, val_list, module_tmp):
   """Steps 0 -> 2 (stopped there, as if interrupted), then a resumed run 2 -> 4."""
-  run_dir = tmp_path_factory.mktemp('val_run') / 'run'
+  run_dir = module_tmp('val_run') / 'run'
   first, resumed = [], []
   experiment = val_experiment(synthetic_data_dir, run_dir, val_list)
   train_lib.train(experiment, log=first.append, max_steps_this_run=2)
