@@ -186,7 +186,7 @@ def main(argv: Sequence[str]) -> int:
   code = combined_exit_code(codes)
   print(f'scripts/test.sh: shard exit codes {codes} -> {code}, '
         f'{time.time() - started:.0f} s wall', flush=True)
-  if code == 0:
+  if code in (0, NO_TESTS):  # Nothing failed: nothing to look at.
     shutil.rmtree(tmp, ignore_errors=True)
   else:  # Only failed tests' folders are left; the next run removes them (stale_folders).
     print(f'scripts/test.sh: the failed tests\' folders stay under {tmp} until the next run',

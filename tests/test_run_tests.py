@@ -46,8 +46,8 @@ def test_names_tests(tmp_path):
   assert not run_tests.names_tests(['-q', '-k', 'geometry', '-x'])
 
 
-def test_runner_end_to_end_fails_when_no_shard_collects_a_test():
-  env = dict(os.environ, VID2DEPTH_TEST_SHARDS='2')
+def test_runner_end_to_end_fails_when_no_shard_collects_a_test(tmp_path):
+  env = dict(os.environ, VID2DEPTH_TEST_SHARDS='2', TMPDIR=str(tmp_path))
   result = subprocess.run([sys.executable, 'scripts/run_tests.py', '-q', '-k',
                            'test_combined_exit_code', '-p', 'no:cacheprovider'],
                           cwd=REPO_ROOT, env=env, capture_output=True, text=True, timeout=300)
@@ -58,6 +58,8 @@ def test_runner_end_to_end_fails_when_no_shard_collects_a_test():
                          '-p', 'no:cacheprovider'], cwd=REPO_ROOT, env=env,
                         capture_output=True, text=True, timeout=300)
   assert none.returncode == 5, none.stdout[-3000:]
+  # Neither run failed a test: neither leaves its temporary folder behind.
+  assert not list(tmp_path.glob(run_tests.TMP_PREFIX + '*'))
 
 
 def test_stale_folders_are_those_whose_runner_is_gone(tmp_path):
