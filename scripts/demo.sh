@@ -97,8 +97,12 @@ else
 fi
 
 DATA="$WORK/data"
-DATA_SETTINGS="gen_data.py --img_width=$IMG_W --img_height=$IMG_H --seq_length=$SEQ_LENGTH"
-DATA_SETTINGS+=" --sample_every=$SAMPLE_EVERY"
+# The indoor recipe's gen_data half (wider snippet baselines, weak rectification estimated from
+# the images), at the demo's network size and sampling.
+GEN_FLAGFILE="$ROOT/gen_data/flagfiles/indoor_cpu.flags"
+GEN_FLAGS="$(train_flags "$GEN_FLAGFILE" | tr '\n' ' ')"
+DATA_SETTINGS="gen_data.py $GEN_FLAGS--img_width=$IMG_W --img_height=$IMG_H"
+DATA_SETTINGS+=" --seq_length=$SEQ_LENGTH --sample_every=$SAMPLE_EVERY"
 if needs_run "$DATA" "$DATA_SETTINGS" "$SEQ"; then
   # The rendered size's intrinsics (freiburg3's, scaled), from the sequence's own synthetic.json.
   INTRINSICS=$("$PY" -c 'import json, sys
@@ -106,8 +110,9 @@ k = json.load(open(sys.argv[1]))["intrinsics"]
 print(f"{k[0][0]},{k[1][1]},{k[0][2]},{k[1][2]}")' "$SEQ/synthetic.json")
   step "gen_data: snippets at ${IMG_W}x$IMG_H and the test list into $DATA"
   rm -rf "$DATA"
-  run "$LOGS/gen_data.log" "$PY" "$ROOT/gen_data/gen_data.py" --dataset_name=tum \
-    --dataset_dir="$SEQ" --data_dir="$DATA" --img_width="$IMG_W" --img_height="$IMG_H" \
+  run "$LOGS/gen_data.log" "$PY" "$ROOT/gen_data/gen_data.py" --flagfile="$GEN_FLAGFILE" \
+    --dataset_name=tum --dataset_dir="$SEQ" --data_dir="$DATA" \
+    --img_width="$IMG_W" --img_height="$IMG_H" \
     --seq_length="$SEQ_LENGTH" --sample_every=$SAMPLE_EVERY --intrinsics="$INTRINSICS"
   tail -n 1 "$LOGS/gen_data.log"
   mark_done "$DATA" "$DATA_SETTINGS"

@@ -49,7 +49,10 @@ def test_demo_sources_setup_env_like_test_sh():
 
 
 def test_demo_flagfiles_give_a_valid_network_size():
-  text = (FLAGFILES / 'synthetic_demo.flags').read_text()
+  from vid2depth_indoor import app_flags  # pylint: disable=import-outside-toplevel
+  # As demo.sh reads it: nested flagfiles expanded, the last value wins.
+  text = '\n'.join(reversed(app_flags.expand_flagfiles(
+      ['x', f'--flagfile={FLAGFILES / "synthetic_demo.flags"}'])[1:]))
   width = int(re.search(r'^--img_width=(\d+)$', text, re.M).group(1))
   height = int(re.search(r'^--img_height=(\d+)$', text, re.M).group(1))
   config_lib.check_image_size(height, width)
@@ -122,3 +125,31 @@ def test_example_grid_script_without_matplotlib_draws_nothing(tmp_path, monkeypa
                               f'--predictions=Ours={tmp_path}'])
   assert status == example_grid.NO_MATPLOTLIB_STATUS and not out.exists()
   assert 'not drawn' in capsys.readouterr().err
+
+
+def test_demo_uses_the_recipes_levers():
+  """The demo's members train with the indoor recipe's flags, changed only where README's demo
+  section says (step count and its checkpoint cadence, smoothness weight); gen_data gets the
+  recipe's gen_data half."""
+  from vid2depth_indoor import app_flags  # pylint: disable=import-outside-toplevel
+
+  def last_values(flags):
+    values = {}
+    for flag in flags:
+      name, _, value = flag.lstrip('-').partition('=')
+      values[name] = value
+    return values
+
+  recipe = last_values(app_flags.expand_flagfiles(
+      ['x', f'--flagfile={FLAGFILES / "indoor_cpu.flags"}'])[1:])
+  demo = last_values(app_flags.expand_flagfiles(
+      ['x', f'--flagfile={FLAGFILES / "synthetic_demo_flipped.flags"}'])[1:])
+  changed = {k for k in set(recipe) | set(demo) if recipe.get(k) != demo.get(k)}
+  assert changed == {'train_steps', 'summary_freq', 'save_freq', 'smooth_weight',
+                     'flip_images'}, changed
+  for lever in ('min_reprojection', 'noautomask'):
+    assert lever in demo
+  assert demo['disp_activation'] == 'centered_sigmoid' and demo['learning_rate_decay'] == 'cosine'
+  demo_sh = DEMO.read_text()
+  assert 'GEN_FLAGFILE="$ROOT/gen_data/flagfiles/indoor_cpu.flags"' in demo_sh
+  assert '--flagfile="$GEN_FLAGFILE"' in demo_sh
