@@ -17,7 +17,7 @@
 set -uo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 START=$(date +%s)
-echo "[demo] vid2depth_indoor demo: under 15 minutes on a 2-core CPU, set-up included (a fresh"
+echo "[demo] vid2depth_indoor demo: 15-20 minutes on a 2-core CPU, set-up included (a fresh"
 echo "[demo] virtualenv install is 2-3 of them); a rerun reuses what is done."
 source "$ROOT/scripts/setup_env.sh" || { echo "scripts/demo.sh: set-up failed" >&2; exit 1; }
 set -euo pipefail

@@ -45,7 +45,7 @@ def test_demo_sources_setup_env_like_test_sh():
   first = next(i for i, ln in enumerate(demo) if ln.startswith(setup))
   assert all(re.match(r'^(set |ROOT=|START=|echo )', ln) for ln in demo[:first]), demo[:first]
   assert 'ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"' in demo[:first]
-  assert any('under 15 minutes' in ln for ln in demo[:first])
+  assert any('minutes on a 2-core CPU' in ln for ln in demo[:first])
 
 
 def test_demo_flagfiles_give_a_valid_network_size():
