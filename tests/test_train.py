@@ -133,7 +133,13 @@ def test_killed_run_resumes_at_last_saved_step(synthetic_data_dir, tmp_path):
       resumed.send_signal(signal.SIGTERM)
       break
   output = ''.join(lines) + resumed.communicate(timeout=600)[0]
-  assert resumed.returncode == 130, output[-2000:]
+  # On a failure show where it went wrong, not only the tail (an abort's tail is its list of
+  # extension modules).
+  fatal = output.find('Fatal Python error')
+  assert resumed.returncode == 130, output[max(0, fatal - 3000):fatal + 3000] if fatal >= 0 \
+      else output[-3000:]
+  # The signal is honoured between steps, not inside one: the stop comes after the step.
+  assert 'SIGTERM: stopping after this step and saving a checkpoint' in output
   assert output.splitlines()[0] == startup_line('train', 64 * 32)
   assert f'resuming from {saved_path} at step {saved_step}' in output
   stopped = re.search(r'interrupted at step (\d+); saving a checkpoint', output)
@@ -240,3 +246,21 @@ def test_flagfiles_parse_including_nested_flipped_ones(tmp_path):
   assert '--flip_images' in paper and '--loss_mode=paper' in paper and '--icp_weight=0.1' in paper
   v2d = app_flags.expand_flagfiles(['x', f'--flagfile={flagdir / "tum_vid2depth.flags"}'])
   assert '--loss_mode=vid2depth' in v2d and '--smooth_weight=0.05' in v2d
+
+
+def test_first_signal_asks_to_stop_between_steps_and_a_second_stops_at_once():
+  code = ('import signal\n'
+          'from vid2depth_indoor import train, train_lib\n'
+          'assert not train_lib.STOP_REQUESTED.is_set()\n'
+          'train._interrupt(signal.SIGTERM, None)\n'
+          'assert train_lib.STOP_REQUESTED.is_set()\n'
+          'try:\n'
+          '  train._interrupt(signal.SIGINT, None)\n'
+          '  raise SystemExit("the second signal did not interrupt")\n'
+          'except KeyboardInterrupt:\n'
+          '  print("second: interrupted")\n')
+  result = subprocess.run([sys.executable, '-c', code], cwd=REPO_ROOT, capture_output=True,
+                          text=True, timeout=300)
+  assert result.returncode == 0, result.stderr[-2000:]
+  assert 'second: interrupted' in result.stdout
+  assert result.stderr.count('SIGTERM: stopping after this step and saving a checkpoint') == 1

@@ -5,7 +5,8 @@
 
 Flags keep vid2depth's names; defaults come from vid2depth_indoor/config.py (INTERFACES.md).
 Rerunning with the same --checkpoint_dir resumes from its latest checkpoint. Ctrl-C and SIGTERM
-(kill, Slurm, docker stop) save a checkpoint first. A NaN/Inf loss term or gradient stops the run
+(kill, Slurm, docker stop) stop after the current step and save a checkpoint first (a second one
+stops at once). A NaN/Inf loss term or gradient stops the run
 before the update is applied, and no checkpoint with a NaN/Inf variable is ever saved; the error
 names the last finite checkpoint.
 """
@@ -48,7 +49,17 @@ def experiment_from_flags() -> config_lib.ExperimentConfig:
 
 
 def _interrupt(signum, frame):  # pylint: disable=unused-argument
-  raise KeyboardInterrupt
+  """SIGTERM or Ctrl-C: stop after the current step (train_lib saves, then exit code 130).
+
+  A second signal stops at once (a KeyboardInterrupt wherever the program is; train_lib still
+  saves when it can)."""
+  from vid2depth_indoor import train_lib  # pylint: disable=import-outside-toplevel
+  if train_lib.STOP_REQUESTED.is_set():
+    raise KeyboardInterrupt
+  train_lib.STOP_REQUESTED.set()
+  sys.stderr.write(f'{signal.Signals(signum).name}: stopping after this step and saving a '
+                   'checkpoint (send it again to stop at once)\n')
+  sys.stderr.flush()
 
 
 def main(argv):
@@ -66,6 +77,7 @@ def main(argv):
   # TensorFlow is imported only once the flags are known to be good: --help stays fast.
   from vid2depth_indoor import train_lib  # pylint: disable=import-outside-toplevel
   signal.signal(signal.SIGTERM, _interrupt)  # kill, Slurm, docker stop: save as Ctrl-C does.
+  signal.signal(signal.SIGINT, _interrupt)
   try:
     result = train_lib.train(experiment)
   except train_lib.TrainingError as e:

@@ -18,6 +18,7 @@ import math
 import os
 import random
 import shutil
+import threading
 import time
 from typing import Callable, Dict, Iterator, List, Optional
 
@@ -31,6 +32,12 @@ from vid2depth_indoor import distribute
 from vid2depth_indoor import model as model_lib
 from vid2depth_indoor import output_dirs
 from vid2depth_indoor import validation
+
+# Set by train.py's SIGTERM / first Ctrl-C handler: the loop stops after the step it is in, saves
+# and raises KeyboardInterrupt. A KeyboardInterrupt raised by the handler itself could land
+# inside TensorFlow's Python (a summary write, a checkpoint save) and has aborted the process
+# (SIGABRT) on the way out; between two steps nothing of TensorFlow's is half done.
+STOP_REQUESTED = threading.Event()
 from vid2depth_indoor.data import reader
 from vid2depth_indoor.ops import icp
 
@@ -526,7 +533,10 @@ def train(experiment: config_lib.ExperimentConfig, log: LogFn = print,
               'rerun the same command to resume from it') from None
       if current % save_freq == 0 and current < stop_at:
         last_saved = save_finite(manager, current, model, optimizer, verified)
+      if STOP_REQUESTED.is_set():  # A signal asked to stop: here, between steps, it is safe.
+        raise KeyboardInterrupt
   except KeyboardInterrupt:
+    STOP_REQUESTED.clear()
     log(f'interrupted at step {current}; saving a checkpoint before exiting')
     if current > start_step:
       last_saved = save_finite(manager, current, model, optimizer, verified)
