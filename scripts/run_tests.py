@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import glob
 import os
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -129,7 +130,6 @@ def stale_folders(root: str) -> List[str]:
 
 
 def free_gib(path: str) -> float:
-  import shutil  # pylint: disable=import-outside-toplevel
   return shutil.disk_usage(path).free / 2**30
 
 
@@ -145,7 +145,6 @@ def main(argv: Sequence[str]) -> int:
   shards = default_shards()
   if shards == 1 or names_tests(args):
     return subprocess.call([sys.executable, '-m', 'pytest', *args], cwd=ROOT)
-  import shutil  # pylint: disable=import-outside-toplevel
   plan = split(test_files(), read_seconds(), shards)
   root = tempfile.gettempdir()
   for path in stale_folders(root):

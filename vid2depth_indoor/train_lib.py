@@ -32,14 +32,14 @@ from vid2depth_indoor import distribute
 from vid2depth_indoor import model as model_lib
 from vid2depth_indoor import output_dirs
 from vid2depth_indoor import validation
-
-# Set by train.py's SIGTERM / first Ctrl-C handler: the loop stops after the step it is in, saves
-# and raises KeyboardInterrupt. A KeyboardInterrupt raised by the handler itself could land
-# inside TensorFlow's Python (a summary write, a checkpoint save) and has aborted the process
-# (SIGABRT) on the way out; between two steps nothing of TensorFlow's is half done.
-STOP_REQUESTED = threading.Event()
 from vid2depth_indoor.data import reader
 from vid2depth_indoor.ops import icp
+
+# Set by train.py's SIGTERM / first Ctrl-C handler: the loop stops after the step it is in, saves
+# and raises KeyboardInterrupt. A KeyboardInterrupt raised by the handler itself can land inside
+# TensorFlow's Python (a summary write, a checkpoint save), the likely cause of the aborts
+# (SIGABRT) seen on the way out; between two steps nothing of TensorFlow's is half done.
+STOP_REQUESTED = threading.Event()
 
 LogFn = Callable[[str], None]
 
@@ -342,6 +342,11 @@ def restore_pretrained(model: model_lib.Vid2DepthModel, path: str, log: LogFn) -
   log(f'initialised from {path} (model variables; optimizer and step start fresh)')
 
 
+def _saved_at(manager: tf.train.CheckpointManager, step: int) -> bool:
+  """Whether the manager already holds this run's checkpoint of `step`."""
+  return os.path.join(manager.directory, f'model-{step}') in manager.checkpoints
+
+
 def train(experiment: config_lib.ExperimentConfig, log: LogFn = print,
           max_steps_this_run: Optional[int] = None) -> TrainResult:
   """Trains (or resumes training) as the experiment config says.
@@ -478,8 +483,7 @@ def train(experiment: config_lib.ExperimentConfig, log: LogFn = print,
         # A strip damaged, truncated or removed since the decode check: keep the steps done, then
         # name the file, which TensorFlow's decode error does not.
         saved_now = current > start_step
-        if saved_now and os.path.join(manager.directory,
-                                      f'model-{current}') not in manager.checkpoints:
+        if saved_now and not _saved_at(manager, current):
           last_saved = save_finite(manager, current, model, optimizer, verified)
         raise data_read_error(e, data_config, current, last_saved, saved_now) from e
       terms, maps, outputs, gradients_finite = train_step(batch)
@@ -538,7 +542,7 @@ def train(experiment: config_lib.ExperimentConfig, log: LogFn = print,
   except KeyboardInterrupt:
     STOP_REQUESTED.clear()
     log(f'interrupted at step {current}; saving a checkpoint before exiting')
-    if current > start_step:
+    if current > start_step and not _saved_at(manager, current):  # A stop right after a save.
       last_saved = save_finite(manager, current, model, optimizer, verified)
     raise
   if current > start_step or manager.latest_checkpoint is None:
