@@ -9,6 +9,8 @@ and the share of this machine's matmul peak, measured in the same run.
   .venv/bin/python scripts/bench_train.py [--steps=5] [--modes=paper,vid2depth]
       [--precisions=float32,mixed_bfloat16] [--height=192 --width=320 --batch_size=4]
       [--icp_weight=0.1]   # also time the step with the 3D loss on, and print the ratio
+      [--conv_backward=auto|native|both]   # both: TensorFlow's own convolution gradients and
+                           # the timed plan (networks/conv_backward.py) in one run, and the ratio
       [--compare_sfm=/tmp/torchvenv/bin/python]   # SfMLearner-PyTorch before and after ours
 
 --compare_sfm runs ../shared/anchors/sfm_train_step.py (unmodified, --anchor_dir) with that
@@ -40,6 +42,9 @@ def _parser() -> argparse.ArgumentParser:
   parser.add_argument('--batch_size', type=int, default=4)
   parser.add_argument('--icp_weight', type=float, default=0.0)
   parser.add_argument('--xla', action='store_true', help='compile the step with XLA')
+  parser.add_argument('--conv_backward', default='auto', choices=('auto', 'native', 'both'),
+                      help="convolution gradients: the timed plan (train.py's default), "
+                           "TensorFlow's own, or both one after the other with their ratio")
   parser.add_argument('--compare_sfm', default='',
                       help='a Python with torch: time SfMLearner-PyTorch before and after ours')
   parser.add_argument('--anchor_dir', default=os.path.join(
@@ -59,6 +64,7 @@ from vid2depth_indoor import config as config_lib
 from vid2depth_indoor import train_lib
 from vid2depth_indoor import model as model_lib
 from vid2depth_indoor.geometry import intrinsics as intrinsics_lib
+from vid2depth_indoor.networks import conv_backward
 
 
 def matmul_peak(dtype, n=4096, repeats=8) -> float:
@@ -169,15 +175,23 @@ def main():
 
   print(f'TensorFlow {tf.__version__}; {os.cpu_count()} CPUs; '
         f'{args.width}x{args.height}, batch {args.batch_size}, 3 frames, '
-        f'icp_weight {args.icp_weight}, xla {args.xla}')
+        f'icp_weight {args.icp_weight}, xla {args.xla}, conv_backward {args.conv_backward}')
   peaks = {'float32': matmul_peak(tf.float32), 'mixed_bfloat16': matmul_peak(tf.bfloat16)}
   print(f'measured matmul peak: float32 {peaks["float32"] / 1e9:.0f} GFLOP/s, '
         f'bfloat16 {peaks["mixed_bfloat16"] / 1e9:.0f} GFLOP/s (4096^3, best of 8)')
   anchors = [run_anchor(args)] if args.compare_sfm else []
-  rows, icp_ratios = [], []
+  rows, icp_ratios, grad_ratios = [], [], []
   for mode in args.modes.split(','):
     for precision in args.precisions.split(','):
+      if args.conv_backward == 'both':  # TensorFlow's own gradients first, as a baseline row.
+        conv_backward.set_mode('native')
+        native = dict(time_step(mode, precision, args), mode=f'{mode}, native conv gradients')
+        rows.append(native)
+        print(f'  {mode:9s} {precision:15s} native conv gradients done', flush=True)
+      conv_backward.set_mode('native' if args.conv_backward == 'native' else 'auto')
       r = time_step(mode, precision, args)
+      if args.conv_backward == 'both':
+        grad_ratios.append((mode, precision, r['median'], native['median']))
       rows.append(r)
       print(f'  {mode:9s} {precision:15s} done ({args.steps} timed steps)', flush=True)
       if args.icp_weight > 0:  # The same step with the 3D loss, right after it.
@@ -199,6 +213,9 @@ def main():
           f'{images:.1f} | {r["flops"] / 1e9:.1f} | {rate / 1e9:.0f} | '
           f'{100 * rate / peaks["float32"]:.0f}% | {100 * rate / peaks[r["precision"]]:.0f}% | '
           f'{r["first"]:.1f} |')
+  for mode, precision, planned, native in grad_ratios:
+    print(f'timed conv gradients (conv_backward=auto), {mode} {precision}: {planned:.3f} s '
+          f'against {native:.3f} s with TensorFlow\'s own: {planned / native:.2f}x')
   for mode, precision, with_icp, without in icp_ratios:
     print(f'3D loss (--icp_weight={args.icp_weight:g}), {mode} {precision}: {with_icp:.3f} s '
           f'against {without:.3f} s without: {with_icp / without:.2f}x (target <= 1.5x)')

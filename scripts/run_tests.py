@@ -167,8 +167,11 @@ def main(argv: Sequence[str]) -> int:
   for i, files in enumerate(plan, 1):
     command = [sys.executable, '-u', '-m', 'pytest', *args,
                f'--basetemp={os.path.join(tmp, f"shard{i}")}', *files]
+    # The shards share one conv_backward plan cache, removed with the folder.
+    env = dict(os.environ, VID2DEPTH_CACHE_DIR=os.environ.get('VID2DEPTH_CACHE_DIR')
+               or os.path.join(tmp, 'cache'))
     proc = subprocess.Popen(command, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                            text=True, bufsize=1)
+                            text=True, bufsize=1, env=env)
     pump = threading.Thread(target=_pump, args=(proc.stdout, f'[{i}/{len(plan)}] ', lock),
                             daemon=True)
     pump.start()

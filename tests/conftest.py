@@ -10,6 +10,7 @@ import os
 import pathlib
 import shutil
 import sys
+import tempfile
 
 import pytest
 
@@ -22,6 +23,10 @@ SEVEN_SCENES_INTRINSICS = '585,585,320,240'
 
 # Keep TensorFlow quiet and single-process-friendly in tests.
 os.environ.setdefault('TF_CPP_MIN_LOG_LEVEL', '2')
+# Timed convolution-gradient plans (networks/conv_backward.py) go to a temporary folder, not the
+# user's ~/.cache (scripts/run_tests.py gives its shards one inside its own folder).
+os.environ.setdefault('VID2DEPTH_CACHE_DIR',
+                      os.path.join(tempfile.gettempdir(), 'vid2depth_test_cache'))
 
 
 def in_ci() -> bool:

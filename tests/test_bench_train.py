@@ -1,5 +1,5 @@
-"""scripts/bench_train.py's comparison lines: the anchor before and after ours, and the 3D-loss
-ratio, from one tiny run (64x32, one timed step) with a stand-in anchor that prints the anchor's
+"""scripts/bench_train.py's comparison lines: the anchor before and after ours, the 3D-loss
+ratio and the timed conv gradients against TensorFlow's own, from one tiny run (64x32, one timed step) with a stand-in anchor that prints the anchor's
 line (the real one needs PyTorch, which the project does not install)."""
 
 import os
@@ -27,15 +27,21 @@ def test_anchor_and_icp_ratios_are_printed_from_one_run(tmp_path):
   proc = subprocess.run(
       [sys.executable, 'scripts/bench_train.py', '--height=32', '--width=64', '--batch_size=1',
        '--steps=1', '--modes=paper', '--precisions=float32', '--icp_weight=0.1',
-       f'--compare_sfm={sys.executable}', f'--anchor_dir={anchor_dir}'],
+       '--conv_backward=both', f'--compare_sfm={sys.executable}', f'--anchor_dir={anchor_dir}'],
       capture_output=True, text=True, timeout=600, cwd=REPO_ROOT,
       env=dict(os.environ, TF_CPP_MIN_LOG_LEVEL='2'))
   assert proc.returncode == 0, proc.stderr[-3000:]
   out = proc.stdout
   assert out.startswith('[bench_train] CPU: ')
   rows = {m.group(1): float(m.group(2)) for m in re.finditer(
-      r'^\| (paper|paper \+ 3D loss 0\.1) \| float32 \| ([0-9.]+) \|', out, re.M)}
-  assert set(rows) == {'paper', 'paper + 3D loss 0.1'}, out
+      r'^\| (paper|paper \+ 3D loss 0\.1|paper, native conv gradients) \| float32 \| '
+      r'([0-9.]+) \|', out, re.M)}
+  assert set(rows) == {'paper', 'paper + 3D loss 0.1', 'paper, native conv gradients'}, out
+  grads = re.search(r'^timed conv gradients \(conv_backward=auto\), paper float32: ([0-9.]+) s '
+                    r"against ([0-9.]+) s with TensorFlow's own: ([0-9.]+)x$", out, re.M)
+  assert grads, out
+  assert float(grads.group(1)) == rows['paper']
+  assert float(grads.group(2)) == rows['paper, native conv gradients']
   ratio = re.search(r'^3D loss \(--icp_weight=0\.1\), paper float32: ([0-9.]+) s against '
                     r'([0-9.]+) s without: ([0-9.]+)x \(target <= 1\.5x\)$', out, re.M)
   assert ratio, out

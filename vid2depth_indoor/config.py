@@ -31,6 +31,7 @@ PRECISIONS = ('float32', 'mixed_bfloat16')
 BATCH_NORM_MODES = ('inference', 'batch_stats')
 EXPORT_PRECISIONS = ('float32', 'bfloat16')
 DISTRIBUTION_STRATEGIES = ('default', 'mirrored', 'multi_worker_mirrored')
+CONV_BACKWARD_MODES = ('auto', 'native')
 
 
 class ConfigError(ValueError):
@@ -435,6 +436,10 @@ class TrainConfig:
       --batch_size is per replica: one step consumes batch_size x replicas snippets.
     cpu_replicas: with 'mirrored', split the CPU into this many logical devices and mirror over
       them (0: the GPUs, or the one CPU where there is none). For CPU-only tests and runs.
+    conv_backward: 'auto': each stride-1 convolution's gradients use the kernels timed fastest
+      on this machine (networks/conv_backward.py; the same sums in another order, plans cached
+      per machine); 'native': TensorFlow's own gradient kernels everywhere. Speed only: the
+      losses, the forward pass and the checkpoints do not depend on it.
   """
   checkpoint_dir: str = ''
   pretrained_ckpt: str = ''
@@ -455,8 +460,10 @@ class TrainConfig:
   val_max_frames: int = 128
   distribution_strategy: str = 'default'
   cpu_replicas: int = 0
+  conv_backward: str = 'auto'
 
   def __post_init__(self):
+    _check_choice('conv_backward', self.conv_backward, CONV_BACKWARD_MODES)
     _check_choice('distribution_strategy', self.distribution_strategy, DISTRIBUTION_STRATEGIES)
     _check_choice('learning_rate_decay', self.learning_rate_decay, LEARNING_RATE_DECAYS)
     _check(self.cpu_replicas >= 0, f'cpu_replicas={self.cpu_replicas} must be >= 0')

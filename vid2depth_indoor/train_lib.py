@@ -33,6 +33,7 @@ from vid2depth_indoor import model as model_lib
 from vid2depth_indoor import output_dirs
 from vid2depth_indoor import validation
 from vid2depth_indoor.data import reader
+from vid2depth_indoor.networks import conv_backward
 from vid2depth_indoor.ops import icp
 
 # Set by train.py's SIGTERM / first Ctrl-C handler: the loop stops after the step it is in, saves
@@ -368,6 +369,7 @@ def train(experiment: config_lib.ExperimentConfig, log: LogFn = print,
   t = experiment.train
   if not t.checkpoint_dir:
     raise TrainingError('no checkpoint directory given (--checkpoint_dir)')
+  conv_backward.set_mode(t.conv_backward)
   checkpoint_dir = t.checkpoint_dir
   started = time.time()
   try:  # Before any other TensorFlow op: logical CPU devices and collectives are set up first.

@@ -11,6 +11,7 @@ import keras
 import tensorflow as tf
 
 from vid2depth_indoor import config as config_lib
+from vid2depth_indoor.networks import conv_backward
 
 
 def slim_l2_regularizer(weight_decay: float) -> Optional[keras.regularizers.Regularizer]:
@@ -73,6 +74,19 @@ class SlimBatchNormalization(keras.layers.BatchNormalization):
     return tf.cast(outputs, self.compute_dtype)
 
 
+class Conv2D(keras.layers.Conv2D):
+  """keras Conv2D whose gradients use this machine's fastest kernels (conv_backward).
+
+  The forward pass, the variables and their names are keras Conv2D's.
+  """
+
+  def convolution_op(self, inputs, kernel):
+    inputs, kernel = tf.convert_to_tensor(inputs), tf.convert_to_tensor(kernel)
+    return conv_backward.conv2d(inputs, kernel, self.strides, self.padding, self.dilation_rate,
+                                fallback=lambda: super(Conv2D, self).convolution_op(inputs,
+                                                                                    kernel))
+
+
 class ConvBlock(keras.layers.Layer):
   """One slim conv2d / conv2d_transpose: conv -> [batch norm] -> [ReLU].
 
@@ -94,7 +108,7 @@ class ConvBlock(keras.layers.Layer):
     super().__init__(name=name)
     self.filters = filters
     self.relu = relu
-    conv_class = keras.layers.Conv2DTranspose if transpose else keras.layers.Conv2D
+    conv_class = keras.layers.Conv2DTranspose if transpose else Conv2D
     self.conv = conv_class(
         filters, kernel_size, strides=strides, padding='same', use_bias=not batch_norm,
         kernel_initializer='glorot_uniform', bias_initializer='zeros',
