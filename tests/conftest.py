@@ -23,8 +23,12 @@ SEVEN_SCENES_INTRINSICS = '585,585,320,240'
 
 # Keep TensorFlow quiet and single-process-friendly in tests.
 os.environ.setdefault('TF_CPP_MIN_LOG_LEVEL', '2')
-# Timed convolution-gradient plans (networks/conv_backward.py) go to a temporary folder, not the
-# user's ~/.cache (scripts/run_tests.py gives its shards one inside its own folder).
+# TensorFlow's own convolution gradients by default: most tests train tiny models, where timing
+# the alternatives (networks/conv_backward.py) costs more than it saves. tests/
+# test_conv_backward.py, test_bench_train.py and the mirrored-step test of test_distribute.py
+# run the timed plan. Its plans go to a temporary folder, not the user's ~/.cache
+# (scripts/run_tests.py gives its shards one inside its own folder).
+os.environ.setdefault('VID2DEPTH_CONV_BACKWARD', 'native')
 os.environ.setdefault('VID2DEPTH_CACHE_DIR',
                       os.path.join(tempfile.gettempdir(), 'vid2depth_test_cache'))
 

@@ -128,12 +128,14 @@ def test_real_timing_returns_a_valid_plan(tmp_path):
 
 @pytest.fixture
 def forced_alternatives(monkeypatch, tmp_path):
-  """The process planner replaced by one that always picks both alternatives."""
+  """The process planner replaced by one that always picks both alternatives; mode auto."""
+  before = conv_backward.get_mode()
+  conv_backward.set_mode('auto')
   monkeypatch.setattr(conv_backward, '_planner', conv_backward.Planner(
       None, timer=lambda fn, it=iter(range(10**6)): 1.0 if next(it) % 2 == 0 else 0.1,
       log=lambda line: None))
   yield conv_backward._planner
-  conv_backward.set_mode('auto')
+  conv_backward.set_mode(before)
 
 
 def test_dispatch(forced_alternatives):
@@ -163,7 +165,7 @@ def test_dispatch(forced_alternatives):
 
 
 def depth_gradients(image, net, mode):
-  conv_backward.set_mode(mode)
+  conv_backward.set_mode(mode)  # forced_alternatives restores the mode afterwards
 
   @tf.function
   def grads():
@@ -192,3 +194,17 @@ def test_default_cache_path_follows_the_environment(monkeypatch, tmp_path):
   monkeypatch.delenv(conv_backward.CACHE_ENV)
   monkeypatch.setenv('XDG_CACHE_HOME', str(tmp_path / 'xdg'))
   assert conv_backward.default_cache_path().startswith(str(tmp_path / 'xdg'))
+
+
+def test_flag_default_follows_the_environment_and_bad_values_are_one_line():
+  import subprocess
+  import sys
+  from tests.conftest import REPO_ROOT
+  from vid2depth_indoor import config as config_lib
+  script = ('from vid2depth_indoor import config; print(config.TrainConfig().conv_backward)')
+  for value in ('auto', 'native'):
+    out = subprocess.run([sys.executable, '-c', script], capture_output=True, text=True,
+                         cwd=REPO_ROOT, env=dict(os.environ, VID2DEPTH_CONV_BACKWARD=value))
+    assert out.stdout.strip() == value, out.stderr
+  with pytest.raises(config_lib.ConfigError, match="conv_backward='fast'"):
+    config_lib.TrainConfig(conv_backward='fast')

@@ -73,6 +73,8 @@ _STEP_SCRIPT = textwrap.dedent('''
         tf.config.list_physical_devices('CPU')[0], [tf.config.LogicalDeviceConfiguration()] * 2)
     from vid2depth_indoor import checkpoints, config as config_lib, distribute
     from vid2depth_indoor.data import reader
+    from vid2depth_indoor.networks import conv_backward
+    conv_backward.set_mode('auto')  # the timed conv gradients under the strategy, both sides
     data = config_lib.DataConfig(data_dir=sys.argv[1], img_height=32, img_width=64, batch_size=2)
     exp = config_lib.ExperimentConfig(data=data, train=config_lib.TrainConfig(
         distribution_strategy='mirrored', cpu_replicas=2))

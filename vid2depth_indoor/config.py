@@ -439,7 +439,8 @@ class TrainConfig:
     conv_backward: 'auto': each stride-1 convolution's gradients use the kernels timed fastest
       on this machine (networks/conv_backward.py; the same sums in another order, plans cached
       per machine); 'native': TensorFlow's own gradient kernels everywhere. Speed only: the
-      losses, the forward pass and the checkpoints do not depend on it.
+      losses, the forward pass and the checkpoints do not depend on it. The default is
+      VID2DEPTH_CONV_BACKWARD where that is set (the test suite sets 'native'), else 'auto'.
   """
   checkpoint_dir: str = ''
   pretrained_ckpt: str = ''
@@ -460,7 +461,7 @@ class TrainConfig:
   val_max_frames: int = 128
   distribution_strategy: str = 'default'
   cpu_replicas: int = 0
-  conv_backward: str = 'auto'
+  conv_backward: str = os.environ.get('VID2DEPTH_CONV_BACKWARD', 'auto')
 
   def __post_init__(self):
     _check_choice('conv_backward', self.conv_backward, CONV_BACKWARD_MODES)
