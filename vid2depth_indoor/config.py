@@ -32,6 +32,8 @@ BATCH_NORM_MODES = ('inference', 'batch_stats')
 EXPORT_PRECISIONS = ('float32', 'bfloat16')
 DISTRIBUTION_STRATEGIES = ('default', 'mirrored', 'multi_worker_mirrored')
 CONV_BACKWARD_MODES = ('auto', 'native')
+# Sets TrainConfig.conv_backward's default (and so --conv_backward's) where it is set.
+CONV_BACKWARD_ENV = 'VID2DEPTH_CONV_BACKWARD'
 
 
 class ConfigError(ValueError):
@@ -461,7 +463,7 @@ class TrainConfig:
   val_max_frames: int = 128
   distribution_strategy: str = 'default'
   cpu_replicas: int = 0
-  conv_backward: str = os.environ.get('VID2DEPTH_CONV_BACKWARD', 'auto')
+  conv_backward: str = os.environ.get(CONV_BACKWARD_ENV, 'auto')
 
   def __post_init__(self):
     _check_choice('conv_backward', self.conv_backward, CONV_BACKWARD_MODES)

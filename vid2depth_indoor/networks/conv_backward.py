@@ -47,7 +47,6 @@ import tensorflow as tf
 from vid2depth_indoor import config as config_lib
 
 MODES = config_lib.CONV_BACKWARD_MODES
-ENV = 'VID2DEPTH_CONV_BACKWARD'
 CACHE_ENV = 'VID2DEPTH_CACHE_DIR'
 CACHE_FILE = 'conv_backward.json'
 # An alternative kernel replaces the native one only when at least this much faster.
@@ -57,7 +56,7 @@ DW_METHODS = ('native', 'transposed')
 Plan = Tuple[str, str]
 NATIVE: Plan = ('native', 'native')
 
-_mode = os.environ.get(ENV, 'auto')
+_mode = config_lib.TrainConfig.conv_backward  # the environment's default, read once there
 _lock = threading.Lock()
 
 
