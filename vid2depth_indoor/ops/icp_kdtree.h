@@ -290,8 +290,12 @@ class KdTree {
   // The slot of the nearest neighbour of the finite query point (qx, qy, qz), or -1 if the
   // tree is empty; its squared distance goes to *dist2. `hint` (a slot or -1) is where the
   // search starts; it changes the speed, not the answer (except between exactly equidistant
-  // points).
-  int32_t Nearest(T qx, T qy, T qz, int32_t hint, T* dist2) const {
+  // points). With `relocate`, a hint whose leaf cell does not hold the query only says where to
+  // look from: the search climbs to the lowest ancestor whose cell holds the query and walks
+  // down to the leaf whose cell holds it, and starts there. That is cheaper for guesses that
+  // may be far off (ICP's first search: same pixel of another frame's cloud), and costs little
+  // for good ones; for the previous iteration's match the plain climb measured faster.
+  int32_t Nearest(T qx, T qy, T qz, int32_t hint, T* dist2, bool relocate = false) const {
     if (size_ == 0) {
       *dist2 = std::numeric_limits<T>::infinity();
       return -1;
@@ -303,6 +307,15 @@ class KdTree {
       SearchDown(0, q, &best, &pos);
     } else {
       int32_t node = leaf_nodes_[hint / kLeafSlots];
+      if (relocate && !InsideCell(node, q)) {
+        do {
+          node = nodes_[node].parent;
+        } while (node != 0 && !InsideCell(node, q));
+        // Every point of a cell lies in one of its children's cells (they overlap in the gap).
+        while (nodes_[node].right >= 0) {
+          node = InsideCell(node + 1, q) ? node + 1 : nodes_[node].right;
+        }
+      }
       Scan(nodes_[node].begin, q, &best, &pos);
       while (node != 0 && !BallInsideCell(node, q, best)) {
         const int32_t parent = nodes_[node].parent;
@@ -413,6 +426,11 @@ class KdTree {
 
   T BoxDistance2(int32_t node_index, const T* q) const {
     return internal::BoxGap2(nodes_[node_index].box, q);
+  }
+
+  // True when q lies in the node's cell (on its boundary included).
+  bool InsideCell(int32_t node_index, const T* q) const {
+    return internal::BoxRoom(cells_[node_index], q) >= 0;
   }
 
   // True when every point within sqrt(best) of q lies strictly inside the node's cell.
