@@ -242,3 +242,74 @@ def test_max_filter_graph_has_only_stock_ops():
   op_types = {op.type for op in graph.get_operations()}
   assert 'Maximum' in op_types and 'GatherV2' in op_types
   assert filters.MEDIAN_OP_NAME not in op_types
+
+
+# ----------------------------------------------------------------------------------------------
+# box_filter3 (SSIM's 3x3 VALID window mean) and its gradient.
+
+@pytest.mark.parametrize('shape', [(2, 7, 9, 3), (1, 3, 3, 1), (3, 4, 11, 2), (1, 24, 40, 5)])
+def test_box_filter3_equals_scipy_uniform_filter(shape):
+  x = np.random.default_rng(1).normal(size=shape)
+  # scipy centres the 3-window: its interior [1:-1] is the VALID mean.
+  expected = ndi.uniform_filter(x, size=(1, 3, 3, 1), mode='constant')[:, 1:-1, 1:-1]
+  np.testing.assert_allclose(filters.box_filter3(x).numpy(), expected, rtol=0, atol=1e-14)
+  got32 = filters.box_filter3(x.astype(np.float32)).numpy()
+  assert got32.dtype == np.float32
+  np.testing.assert_allclose(got32, expected, rtol=0, atol=2e-6)
+
+
+def test_box_filter3_by_hand():
+  x = np.arange(16, dtype=np.float64).reshape(1, 4, 4, 1)
+  # Window means of a linear ramp are its centre values: 5, 6, 9, 10.
+  np.testing.assert_array_equal(filters.box_filter3(x).numpy()[0, :, :, 0], [[5, 6], [9, 10]])
+
+
+@pytest.mark.parametrize('shape', [(2, 5, 6, 3), (1, 3, 3, 1), (1, 3, 8, 2), (2, 9, 4, 1)])
+def test_box_filter3_gradient_is_the_transpose(shape):
+  rng = np.random.default_rng(2)
+  x = tf.constant(rng.normal(size=shape))
+  upstream = rng.normal(size=(shape[0], shape[1] - 2, shape[2] - 2, shape[3]))
+  with tf.GradientTape() as tape:
+    tape.watch(x)
+    y = filters.box_filter3(x)
+  grad = tape.gradient(y, x, output_gradients=tf.constant(upstream)).numpy()
+  # The transpose by hand: each window spreads a ninth of its upstream value over its 9 pixels.
+  expected = np.zeros(shape)
+  for i in range(shape[1] - 2):
+    for j in range(shape[2] - 2):
+      expected[:, i:i + 3, j:j + 3] += upstream[:, i:i + 1, j:j + 1] / 9.0
+  np.testing.assert_allclose(grad, expected, rtol=0, atol=1e-14)
+  graph = tf.function(lambda t: tf.gradients(filters.box_filter3(t), t)[0]).get_concrete_function(
+      tf.TensorSpec(shape, tf.float64)).graph
+  assert 'BoxFilter3x3Grad' in {op.type for op in graph.get_operations()}
+
+
+def test_box_filter3_bad_arguments():
+  with pytest.raises(ValueError, match=r'H, W >= 3'):
+    filters.box_filter3(np.zeros((1, 2, 5, 1), np.float32))
+  with pytest.raises(ValueError, match=r'\[B, H, W, C\]'):
+    filters.box_filter3(np.zeros((5, 5, 1), np.float32))
+  with pytest.raises(TypeError, match='float32 or float64'):
+    filters.box_filter3(np.zeros((1, 5, 5, 1), np.int32))
+  # Shapes unknown at trace time reach the kernel's own check.
+  fn = tf.function(filters.box_filter3, input_signature=[tf.TensorSpec(None, tf.float32)])
+  with pytest.raises(tf.errors.InvalidArgumentError, match='H, W >= 3'):
+    fn(tf.zeros((1, 2, 2, 1)))
+
+
+def test_ssim_uses_the_native_box_filter_on_cpu():
+  from vid2depth_indoor.losses import ssim  # pylint: disable=import-outside-toplevel
+  spec = tf.TensorSpec((2, 8, 10, 3), tf.float32)
+  graph = tf.function(ssim.ssim_error_map).get_concrete_function(spec, spec).graph
+  types = [op.type for op in graph.get_operations()]
+  assert types.count('BoxFilter3x3') == 4 and 'DepthwiseConv2dNative' not in types
+  rng = np.random.default_rng(3)
+  x, y = (rng.uniform(size=(2, 8, 10, 3)).astype(np.float32) for _ in range(2))
+  # The depthwise convolution (GPUs, no library) gives the same map to rounding.
+  box = ssim._box_filter3  # pylint: disable=protected-access
+  try:
+    ssim._box_filter3 = ssim._depthwise_box_filter3  # pylint: disable=protected-access
+    depthwise = ssim.ssim_error_map(x, y).numpy()
+  finally:
+    ssim._box_filter3 = box  # pylint: disable=protected-access
+  np.testing.assert_allclose(ssim.ssim_error_map(x, y).numpy(), depthwise, rtol=0, atol=1e-5)

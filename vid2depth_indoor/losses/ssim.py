@@ -1,27 +1,64 @@
 """vid2depth's SSIM error (paper eq. 3-4): 3x3 average pooling, VALID, c1 = 0.01^2, c2 = 0.03^2."""
 
-from typing import Dict, Tuple
+from typing import Dict, Optional, Tuple
 
 import numpy as np
 import tensorflow as tf
 
 from vid2depth_indoor.geometry import checks
+from vid2depth_indoor.ops import filters
 
 SSIM_C1 = 0.01 ** 2
 SSIM_C2 = 0.03 ** 2
 MASK_POOLS = ('avg', 'min')
 
 
-def _box_filter3(x: tf.Tensor) -> tf.Tensor:
-  """3x3 VALID average pool, [B, H, W, C] -> [B, H-2, W-2, C], as a depthwise convolution.
+_native_box: Optional[bool] = None  # Decided once per process (see _use_native_box).
 
-  The same window mean as slim.avg_pool2d(x, 3, 1, 'VALID') (to rounding); on CPU the oneDNN
-  depthwise convolution and its gradient are about 3x cheaper than AvgPool and AvgPoolGrad.
+
+def _use_native_box() -> bool:
+  """The native box filter on CPU-only processes where the filters library loads.
+
+  On a GPU the depthwise convolution runs on the device (the native op is CPU-only). Where the
+  library is missing the depthwise convolution gives the same values to rounding, only slower
+  without oneDNN; one line says so.
   """
+  global _native_box
+  if _native_box is None:
+    if tf.config.list_logical_devices('GPU'):
+      _native_box = False
+    else:
+      try:
+        filters.load_filters_library()
+        _native_box = True
+      except filters.OpLibraryError as e:
+        first_line = str(e).splitlines()[0] if str(e) else type(e).__name__
+        print(f'[ssim] the native box filter is not available ({first_line}); SSIM\'s 3x3 '
+              'window means run as a depthwise convolution (same values, slower without '
+              'oneDNN)', flush=True)
+        _native_box = False
+  return _native_box
+
+
+def _depthwise_box_filter3(x: tf.Tensor) -> tf.Tensor:
+  """The same window mean as a depthwise convolution (GPUs; no filters library)."""
   if x.shape[-1] is None:
     raise ValueError(f'ssim: the channel count of {x.shape} must be static')
   kernel = tf.constant(np.full((3, 3, x.shape[-1], 1), 1.0 / 9.0), dtype=x.dtype)
   return tf.nn.depthwise_conv2d(x, kernel, strides=[1, 1, 1, 1], padding='VALID')
+
+
+def _box_filter3(x: tf.Tensor) -> tf.Tensor:
+  """3x3 VALID average pool, [B, H, W, C] -> [B, H-2, W-2, C].
+
+  The same window mean as slim.avg_pool2d(x, 3, 1, 'VALID') (to rounding). On CPU the native
+  op (ops/filters.py box_filter3; SSIM forward and backward at 160x96, batch 4: 2.5 ms against
+  26 ms for Eigen's depthwise convolution without oneDNN, 2.6 against 2.9 with it); bfloat16 and
+  GPUs take the depthwise convolution, which was about 3x cheaper than AvgPool and its gradient.
+  """
+  if x.dtype in (tf.float32, tf.float64) and _use_native_box():
+    return filters.box_filter3(x)
+  return _depthwise_box_filter3(x)
 
 
 @tf.autograph.experimental.do_not_convert

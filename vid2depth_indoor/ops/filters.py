@@ -37,7 +37,7 @@ import tensorflow as tf
 from vid2depth_indoor.ops._loader import OpLibraryError, load_op_library
 
 __all__ = ['OpLibraryError', 'load_filters_library', 'median_filter', 'max_filter',
-           'reflect_indices']
+           'reflect_indices', 'box_filter3']
 
 MEDIAN_OP_NAME = 'MedianFilter2D'
 tf.no_gradient(MEDIAN_OP_NAME)
@@ -176,3 +176,42 @@ def median_filter(x, size: int, name: Optional[str] = None) -> tf.Tensor:
   with tf.name_scope(name or 'median_filter'):
     x = _check_input(x, 'median_filter')
     return library.median_filter2d(x, size=size)
+
+
+BOX_OP_NAME = 'BoxFilter3x3'
+
+
+@tf.RegisterGradient(BOX_OP_NAME)
+def _box_filter3_grad(op: tf.Operation, grad: tf.Tensor) -> tf.Tensor:
+  """dx: each input pixel gets a ninth of the gradient of every window it lies in."""
+  del op  # The box filter is linear: its gradient does not depend on x.
+  return load_filters_library().box_filter3x3_grad(grad)
+
+
+def box_filter3(x, name: Optional[str] = None) -> tf.Tensor:
+  """The 3x3 VALID box filter (slim.avg_pool2d(x, 3, 1, 'VALID')): the native BoxFilter3x3.
+
+  SSIM's window means (losses/ssim.py). A CPU op with its gradient op; without oneDNN it is
+  about 10x faster than the depthwise convolution TensorFlow would run for it (Eigen's), and
+  with oneDNN about as fast (scripts/bench_filters.py --box). Sums in a fixed order: the result
+  equals avg_pool2d to rounding (float64: 3e-16).
+
+  Args:
+    x: float32 or float64 [B, H, W, C], H and W >= 3.
+    name: optional name scope.
+
+  Returns:
+    [B, H - 2, W - 2, C], x's dtype.
+
+  Raises:
+    OpLibraryError: the filters library is not built or is stale (see load_filters_library).
+  """
+  library = load_filters_library()
+  with tf.name_scope(name or 'box_filter3'):
+    x = tf.convert_to_tensor(x)
+    if x.dtype not in (tf.float32, tf.float64):
+      raise TypeError(f'box_filter3: x must be float32 or float64, got {x.dtype.name}')
+    if x.shape.rank is not None and (x.shape.rank != 4 or any(
+        d is not None and d < 3 for d in x.shape[1:3])):
+      raise ValueError(f'box_filter3: x must be [B, H, W, C] with H, W >= 3, got {x.shape}')
+    return library.box_filter3x3(x)
