@@ -313,3 +313,32 @@ def test_ssim_uses_the_native_box_filter_on_cpu():
   finally:
     ssim._box_filter3 = box  # pylint: disable=protected-access
   np.testing.assert_allclose(ssim.ssim_error_map(x, y).numpy(), depthwise, rtol=0, atol=1e-5)
+
+
+def test_ssim_without_the_library_says_so_once_and_uses_the_depthwise_convolution(tmp_path):
+  rng = np.random.default_rng(4)
+  x, y = (rng.uniform(size=(2, 8, 10, 3)).astype(np.float32) for _ in range(2))
+  np.save(tmp_path / 'x.npy', x)
+  np.save(tmp_path / 'y.npy', y)
+  from vid2depth_indoor.losses import ssim  # pylint: disable=import-outside-toplevel
+  np.save(tmp_path / 'native.npy', ssim.ssim_error_map(x, y).numpy())
+  script = textwrap.dedent(f'''
+      import numpy as np
+      import tensorflow as tf
+      from vid2depth_indoor.losses import ssim
+      x, y = np.load({str(tmp_path / 'x.npy')!r}), np.load({str(tmp_path / 'y.npy')!r})
+      spec = tf.TensorSpec(x.shape, tf.float32)
+      graph = tf.function(ssim.ssim_error_map).get_concrete_function(spec, spec).graph
+      types = [op.type for op in graph.get_operations()]
+      assert 'BoxFilter3x3' not in types and 'DepthwiseConv2dNative' in types, types
+      out = ssim.ssim_error_map(x, y).numpy()
+      np.testing.assert_allclose(out, np.load({str(tmp_path / 'native.npy')!r}), atol=1e-5)
+      print('FALLBACK OK')
+  ''')
+  env = dict(os.environ, TF_CPP_MIN_LOG_LEVEL='2', PYTHONPATH=str(REPO_ROOT),
+             VID2DEPTH_OPS_DIR=str(tmp_path / 'no_ops_here'))
+  result = subprocess.run([sys.executable, '-c', script], capture_output=True, text=True,
+                          env=env, cwd=str(tmp_path), timeout=300)
+  assert 'FALLBACK OK' in result.stdout, result.stdout + result.stderr
+  lines = [line for line in result.stdout.splitlines() if line.startswith('[ssim]')]
+  assert len(lines) == 1 and 'depthwise convolution' in lines[0], result.stdout

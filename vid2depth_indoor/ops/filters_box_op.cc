@@ -37,8 +37,7 @@ using ::tensorflow::shape_inference::ShapeHandle;
 // Rows per work unit are sized so a unit costs about this many element operations.
 constexpr int64_t kCostPerRowElement = 6;
 
-template <typename T>
-void ShardRows(OpKernelContext* context, int64_t rows, int64_t row_elements,
+inline void ShardRows(OpKernelContext* context, int64_t rows, int64_t row_elements,
                const std::function<void(int64_t, int64_t)>& fn) {
   const auto* threads = context->device()->tensorflow_cpu_worker_threads();
   ::tensorflow::Shard(threads->num_threads, threads->workers, rows,
@@ -67,7 +66,7 @@ class BoxFilter3x3Op : public OpKernel {
     T* y = output->flat<T>().data();
     const int64_t in_row = w * c, out_row = ow * c;
     const T ninth = T(1) / T(9);
-    ShardRows<T>(context, batch * oh, in_row, [&](int64_t begin, int64_t end) {
+    ShardRows(context, batch * oh, in_row, [&](int64_t begin, int64_t end) {
       std::vector<T> sum(in_row);
       for (int64_t r = begin; r < end; ++r) {
         const int64_t b = r / oh, i = r % oh;
@@ -105,7 +104,7 @@ class BoxFilter3x3GradOp : public OpKernel {
     T* dx = output->flat<T>().data();
     const int64_t in_row = w * c, out_row = ow * c;
     const T ninth = T(1) / T(9);
-    ShardRows<T>(context, batch * h, in_row, [&](int64_t begin, int64_t end) {
+    ShardRows(context, batch * h, in_row, [&](int64_t begin, int64_t end) {
       // sum[k]: the column of dy rows i - 2 .. i (those that exist) at position k, with c zeros
       // of padding on both sides, so the horizontal 3-sum needs no bounds.
       std::vector<T> sum(out_row + 4 * c, T(0));
