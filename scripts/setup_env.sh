@@ -43,9 +43,14 @@ if [ "$WANT" != "$HAVE" ] || ! ops_present; then
   "$PY" -m pip install -q "$TF_REQ"
   "$PY" -m pip install -q --no-build-isolation -e "$ROOT[test,charts]" >"$VENV/pip_install.log" 2>&1 ||
     { cat "$VENV/pip_install.log" >&2; echo "[setup] pip install failed (log above)" >&2; exit 1; }
-  # pip's editable install does not always rebuild changed sources: build the ops in place too.
-  (cd "$ROOT" && "$PY" setup.py -q build_ext --inplace >"$VENV/ops_build.log" 2>&1) ||
-    { echo "[setup] building the ops failed; see $VENV/ops_build.log" >&2; exit 1; }
+  # pip's editable install builds the ops and copies them in place, but not always after a
+  # source changed: build them in place again only where a library is missing or older than a
+  # source (a fresh install skips this second build of about a minute).
+  if ! ops_present || [ -n "$(find "$ROOT/vid2depth_indoor/ops" -maxdepth 1 \( -name '*.cc' -o \
+      -name '*.h' \) -newer "$(ls -t "$ROOT"/vid2depth_indoor/ops/_*_ops.so | tail -n 1)")" ]; then
+    (cd "$ROOT" && "$PY" setup.py -q build_ext --inplace >"$VENV/ops_build.log" 2>&1) ||
+      { echo "[setup] building the ops failed; see $VENV/ops_build.log" >&2; exit 1; }
+  fi
   "$PY" - "$ROOT" <<'PYEOF'
 import json, os, sys
 path = os.path.join(sys.argv[1], 'vid2depth_indoor', 'ops', '_build_status.json')
