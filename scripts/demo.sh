@@ -17,8 +17,8 @@
 set -uo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 START=$(date +%s)
-echo "[demo] vid2depth_indoor demo: 15-20 minutes on a 2-core CPU, set-up included (a fresh"
-echo "[demo] virtualenv install is 2-3 of them); a rerun reuses what is done."
+echo "[demo] vid2depth_indoor demo: about 15 minutes on a 2-core CPU, set-up included (a fresh"
+echo "[demo] virtualenv install is about 2 of them); a rerun reuses what is done."
 source "$ROOT/scripts/setup_env.sh" || { echo "scripts/demo.sh: set-up failed" >&2; exit 1; }
 set -euo pipefail
 export TF_CPP_MIN_LOG_LEVEL="${TF_CPP_MIN_LOG_LEVEL:-2}"
