@@ -40,7 +40,7 @@ class BuildTensorFlowOps(build_ext):
 
   def finalize_options(self):
     super().finalize_options()
-    # The libraries compile side by side (a 2-core set-up: about 35 s instead of 60) unless
+    # The libraries compile side by side (one thread per family, capped by the cores) unless
     # -j/--parallel says otherwise.
     if self.parallel is None:
       self.parallel = max(1, min(len(OP_FAMILIES), os.cpu_count() or 1))

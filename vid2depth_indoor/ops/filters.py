@@ -193,7 +193,7 @@ def box_filter3(x, name: Optional[str] = None) -> tf.Tensor:
 
   SSIM's window means (losses/ssim.py). A CPU op with its gradient op; without oneDNN it is
   about 10x faster than the depthwise convolution TensorFlow would run for it (Eigen's), and
-  with oneDNN about as fast (scripts/bench_filters.py --box). Sums in a fixed order: the result
+  with oneDNN about as fast (README "SSIM's window means"). Sums in a fixed order: the result
   equals avg_pool2d to rounding (float64: 3e-16).
 
   Args:

@@ -132,21 +132,29 @@ class BoxFilter3x3GradOp : public OpKernel {
   }
 };
 
+// The input's shape with H and W 2 smaller (the filter, VALID) or 2 larger (its gradient).
+absl::Status SpatialShape(InferenceContext* ctx, bool grow) {
+  ShapeHandle in;
+  TF_RETURN_IF_ERROR(ctx->WithRank(ctx->input(0), 4, &in));
+  DimensionHandle h, w;
+  if (grow) {
+    TF_RETURN_IF_ERROR(ctx->Add(ctx->Dim(in, 1), 2, &h));
+    TF_RETURN_IF_ERROR(ctx->Add(ctx->Dim(in, 2), 2, &w));
+  } else {
+    TF_RETURN_IF_ERROR(ctx->Subtract(ctx->Dim(in, 1), 2, &h));
+    TF_RETURN_IF_ERROR(ctx->Subtract(ctx->Dim(in, 2), 2, &w));
+  }
+  ctx->set_output(0, ctx->MakeShape({ctx->Dim(in, 0), h, w, ctx->Dim(in, 3)}));
+  return absl::OkStatus();
+}
+
 }  // namespace
 
 REGISTER_OP("BoxFilter3x3")
     .Attr("T: {float, double}")
     .Input("x: T")
     .Output("y: T")
-    .SetShapeFn([](InferenceContext* ctx) {
-      ShapeHandle x;
-      TF_RETURN_IF_ERROR(ctx->WithRank(ctx->input(0), 4, &x));
-      DimensionHandle oh, ow;
-      TF_RETURN_IF_ERROR(ctx->Subtract(ctx->Dim(x, 1), 2, &oh));
-      TF_RETURN_IF_ERROR(ctx->Subtract(ctx->Dim(x, 2), 2, &ow));
-      ctx->set_output(0, ctx->MakeShape({ctx->Dim(x, 0), oh, ow, ctx->Dim(x, 3)}));
-      return absl::OkStatus();
-    })
+    .SetShapeFn([](InferenceContext* ctx) { return SpatialShape(ctx, /*grow=*/false); })
     .Doc(R"doc(
 Mean of every 3x3 window of each channel, VALID: slim.avg_pool2d(x, 3, 1, 'VALID').
 
@@ -158,15 +166,7 @@ REGISTER_OP("BoxFilter3x3Grad")
     .Attr("T: {float, double}")
     .Input("dy: T")
     .Output("dx: T")
-    .SetShapeFn([](InferenceContext* ctx) {
-      ShapeHandle dy;
-      TF_RETURN_IF_ERROR(ctx->WithRank(ctx->input(0), 4, &dy));
-      DimensionHandle h, w;
-      TF_RETURN_IF_ERROR(ctx->Add(ctx->Dim(dy, 1), 2, &h));
-      TF_RETURN_IF_ERROR(ctx->Add(ctx->Dim(dy, 2), 2, &w));
-      ctx->set_output(0, ctx->MakeShape({ctx->Dim(dy, 0), h, w, ctx->Dim(dy, 3)}));
-      return absl::OkStatus();
-    })
+    .SetShapeFn([](InferenceContext* ctx) { return SpatialShape(ctx, /*grow=*/true); })
     .Doc(R"doc(
 The gradient of BoxFilter3x3 with respect to x, given the gradient dy of its output.
 
