@@ -157,9 +157,9 @@ class Vid2DepthModel(keras.Model):
 
 def make_optimizer(train: config_lib.TrainConfig,
                    total_steps: int = 0) -> keras.optimizers.Optimizer:
-  """Adam with TF1's epsilon 1e-8 (Keras' default is 1e-7; spec section 9.6).
+  """Adam (FusedAdam, below) with TF1's epsilon 1e-8 (Keras' default is 1e-7; spec section 9.6).
 
-  Keras' Adam uses the same "epsilon hat" update as TF1's AdamOptimizer:
+  The same "epsilon hat" update as TF1's AdamOptimizer:
   lr_t = lr * sqrt(1 - b2^t) / (1 - b1^t); w -= lr_t * m / (sqrt(v) + eps).
   With train.learning_rate_decay='cosine', lr at step t (the optimizer's iteration count, which
   checkpoints keep, so a resumed run continues the schedule) is
@@ -170,8 +170,42 @@ def make_optimizer(train: config_lib.TrainConfig,
     if total_steps < 1:
       raise ValueError(f'learning_rate_decay=cosine needs the run\'s step count, got {total_steps}')
     learning_rate = keras.optimizers.schedules.CosineDecay(train.learning_rate, total_steps)
-  return keras.optimizers.Adam(learning_rate=learning_rate, beta_1=train.beta1,
-                               beta_2=train.beta2, epsilon=train.adam_epsilon)
+  return FusedAdam(learning_rate=learning_rate, beta_1=train.beta1, beta_2=train.beta2,
+                   epsilon=train.adam_epsilon)
+
+
+def _tf_variable(variable):
+  """The tf.Variable behind a Keras variable (a tf.Variable stays itself)."""
+  return variable.value if isinstance(variable, keras.Variable) else variable
+
+
+class FusedAdam(keras.optimizers.Adam):
+  """Keras' Adam whose per-variable update is TensorFlow's fused ApplyAdam kernel.
+
+  The kernel is what TF1's AdamOptimizer (the original vid2depth's) runs, with the same
+  arithmetic as Keras' update_step: m += (g - m)(1 - b1); v += (g^2 - v)(1 - b2);
+  w -= lr_t m / (sqrt(v) + eps), lr_t = lr sqrt(1 - b2^t) / (1 - b1^t). One kernel pass over
+  each variable instead of about ten element-wise ops: the train step's graph loses about 1,200
+  ops and its trace a third of its time (README, Benchmarks). The variables, their names and
+  checkpoints are Keras Adam's. AMSGrad and sparse gradients keep Keras' update.
+  """
+
+  def __init__(self, *args, name: str = 'adam', **kwargs):
+    super().__init__(*args, name=name, **kwargs)  # Keras Adam's variable paths (adam/...)
+
+  def update_step(self, gradient, variable, learning_rate):
+    if self.amsgrad or isinstance(gradient, tf.IndexedSlices):
+      return super().update_step(gradient, variable, learning_rate)
+    dtype = variable.dtype
+    step = tf.cast(self.iterations + 1, dtype)
+    beta_1 = tf.cast(self.beta_1, dtype)
+    beta_2 = tf.cast(self.beta_2, dtype)
+    index = self._get_variable_index(variable)
+    return tf.raw_ops.ResourceApplyAdam(
+        var=variable.handle, m=_tf_variable(self._momentums[index]).handle,
+        v=_tf_variable(self._velocities[index]).handle, beta1_power=tf.pow(beta_1, step),
+        beta2_power=tf.pow(beta_2, step), lr=tf.cast(learning_rate, dtype), beta1=beta_1,
+        beta2=beta_2, epsilon=tf.cast(self.epsilon, dtype), grad=tf.cast(gradient, dtype))
 
 
 def batch_norm_layers(module) -> List[keras.layers.BatchNormalization]:
