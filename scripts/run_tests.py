@@ -11,7 +11,9 @@ exit code. No pytest plugin is needed.
                                           # machine with 2+ cores, else 1)
 
 Arguments naming test files or folders run as one plain pytest process (no sharding), as do
-VID2DEPTH_TEST_SHARDS=1 runs. Exit code: the first non-zero code of a shard that failed; a shard
+VID2DEPTH_TEST_SHARDS=1 runs. At the end each shard's measured seconds are printed beside its
+planned ones; VID2DEPTH_TEST_SECONDS_OUT=<file> also writes every file's measured seconds there
+(copy it over tests/file_seconds.txt to rebalance). Exit code: the first non-zero code of a shard that failed; a shard
 that collected nothing (code 5) fails only when every shard collected nothing.
 
 Disk: the suite's checkpoints and SavedModels go under one temporary folder (TMPDIR, default
@@ -140,6 +142,27 @@ def _pump(stream, prefix: str, lock: threading.Lock) -> None:
       sys.stdout.flush()
 
 
+def report_seconds(plan: Sequence[Sequence[str]], shard_files: Sequence[str], out: str) -> None:
+  """Prints each shard's measured seconds against its planned ones and the slowest files;
+  with `out`, writes every measured file's seconds there (tests/file_seconds.txt's format)."""
+  planned = read_seconds()
+  measured = {}
+  for path in shard_files:
+    measured.update(read_seconds(path))
+  if not measured:
+    return
+  for i, files in enumerate(plan, 1):
+    print(f'scripts/test.sh: shard {i}: {sum(measured.get(f, 0.0) for f in files):.0f} s measured,'
+          f' {sum(planned.get(f, DEFAULT_SECONDS) for f in files):.0f} s planned', flush=True)
+  slowest = sorted(measured.items(), key=lambda kv: -kv[1])[:5]
+  print('scripts/test.sh: slowest files: ' + ', '.join(f'{f} {s:.0f} s' for f, s in slowest),
+        flush=True)
+  if out:
+    with open(out, 'w') as f:
+      f.writelines(f'{s:.0f} {name}\n' for name, s in sorted(measured.items()))
+    print(f'scripts/test.sh: per-file seconds written to {out}', flush=True)
+
+
 def main(argv: Sequence[str]) -> int:
   args = list(argv)
   shards = default_shards()
@@ -169,7 +192,8 @@ def main(argv: Sequence[str]) -> int:
                f'--basetemp={os.path.join(tmp, f"shard{i}")}', *files]
     # The shards share one conv_backward plan cache, removed with the folder.
     env = dict(os.environ, VID2DEPTH_CACHE_DIR=os.environ.get('VID2DEPTH_CACHE_DIR')
-               or os.path.join(tmp, 'cache'))
+               or os.path.join(tmp, 'cache'),
+               VID2DEPTH_TEST_FILE_SECONDS=os.path.join(tmp, f'seconds{i}.txt'))
     proc = subprocess.Popen(command, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                             text=True, bufsize=1, env=env)
     pump = threading.Thread(target=_pump, args=(proc.stdout, f'[{i}/{len(plan)}] ', lock),
@@ -188,6 +212,8 @@ def main(argv: Sequence[str]) -> int:
   code = combined_exit_code(codes)
   print(f'scripts/test.sh: shard exit codes {codes} -> {code}, '
         f'{time.time() - started:.0f} s wall', flush=True)
+  report_seconds(plan, [os.path.join(tmp, f'seconds{i}.txt') for i in range(1, len(plan) + 1)],
+                 os.environ.get('VID2DEPTH_TEST_SECONDS_OUT', ''))
   if code in (0, NO_TESTS):  # Nothing failed: nothing to look at.
     shutil.rmtree(tmp, ignore_errors=True)
   else:  # Only failed tests' folders are left; the next run removes them (stale_folders).

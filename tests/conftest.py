@@ -183,6 +183,26 @@ def pytest_runtest_teardown(item, nextitem):
       f.write(f'{rss:.0f} {int(cleaned)} {item.nodeid}\n')
 
 
+_file_seconds = {}
+
+
+def pytest_runtest_logreport(report):
+  """VID2DEPTH_TEST_FILE_SECONDS=<file>: each test file's seconds (setup, call and teardown of
+  its tests, module fixtures included) are written there when the session ends, as
+  '<seconds> <file>' lines (the format of tests/file_seconds.txt; scripts/run_tests.py sets it
+  per shard and merges them)."""
+  if os.environ.get('VID2DEPTH_TEST_FILE_SECONDS'):
+    path = report.nodeid.split('::', 1)[0]
+    _file_seconds[path] = _file_seconds.get(path, 0.0) + report.duration
+
+
+def pytest_sessionfinish(session, exitstatus):  # pylint: disable=unused-argument
+  out = os.environ.get('VID2DEPTH_TEST_FILE_SECONDS')
+  if out and _file_seconds:
+    with open(out, 'w') as f:
+      f.writelines(f'{seconds:.1f} {path}\n' for path, seconds in sorted(_file_seconds.items()))
+
+
 def startup_line(program: str, pixels) -> str:
   """The start-up line a program run from this test process prints (vid2depth_indoor/cpu_path),
   for images of `pixels` (H x W): every program's stdout has it before TensorFlow loads."""

@@ -48,12 +48,19 @@ def test_names_tests(tmp_path):
 
 def test_runner_end_to_end_fails_when_no_shard_collects_a_test(tmp_path):
   env = dict(os.environ, VID2DEPTH_TEST_SHARDS='2', TMPDIR=str(tmp_path))
+  seconds = tmp_path / 'seconds.txt'
   result = subprocess.run([sys.executable, 'scripts/run_tests.py', '-q', '-k',
                            'test_combined_exit_code', '-p', 'no:cacheprovider'],
-                          cwd=REPO_ROOT, env=env, capture_output=True, text=True, timeout=300)
+                          cwd=REPO_ROOT, env=dict(env, VID2DEPTH_TEST_SECONDS_OUT=str(seconds)),
+                          capture_output=True, text=True, timeout=300)
   assert result.returncode == 0, result.stdout[-3000:]
   assert 'shard exit codes [' in result.stdout and '-> 0' in result.stdout
   assert '[1/2] ' in result.stdout and '[2/2] ' in result.stdout
+  # The measured seconds: only the file whose tests ran, in tests/file_seconds.txt's format.
+  measured = run_tests.read_seconds(str(seconds))
+  assert list(measured) == ['tests/test_run_tests.py'] and measured['tests/test_run_tests.py'] >= 0
+  assert 'slowest files: tests/test_run_tests.py ' in result.stdout
+  assert sum('s measured, ' in line for line in result.stdout.splitlines()) == 2
   none = subprocess.run([sys.executable, 'scripts/run_tests.py', '-q', '-k', 'no_such_test_xyz',
                          '-p', 'no:cacheprovider'], cwd=REPO_ROOT, env=env,
                         capture_output=True, text=True, timeout=300)
