@@ -67,7 +67,9 @@ def main():
   parser.add_argument('--keep', action='store_true', help='keep the work folder')
   args = parser.parse_args()
   from vid2depth_indoor import cpu_path  # pylint: disable=import-outside-toplevel
+  from vid2depth_indoor import startup  # pylint: disable=import-outside-toplevel
   cpu_path.choose('bench_data', 320 * 192)  # Before the reader's TensorFlow loads.
+  startup.import_tensorflow()  # Without Keras' optional scipy and matplotlib.
   work = tempfile.mkdtemp(prefix='bench_data_')
   try:
     sequence = args.sequence

@@ -24,6 +24,7 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 os.environ.setdefault('TF_CPP_MIN_LOG_LEVEL', '2')
 
 from vid2depth_indoor import cpu_path  # pylint: disable=g-import-not-at-top
+from vid2depth_indoor import startup  # pylint: disable=g-import-not-at-top
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -40,6 +41,7 @@ def _parser() -> argparse.ArgumentParser:
 if __name__ == '__main__':  # The start-up line, and oneDNN decided before TensorFlow loads.
   _early, _ = _parser().parse_known_args()
   cpu_path.choose('bench_distribute', _early.height * _early.width)
+  startup.import_tensorflow()  # Without Keras' optional scipy and matplotlib.
 
 import numpy as np  # pylint: disable=g-import-not-at-top,wrong-import-position
 import tensorflow as tf  # pylint: disable=wrong-import-position

@@ -18,9 +18,11 @@ os.environ.setdefault('TF_CPP_MIN_LOG_LEVEL', '2')
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 from vid2depth_indoor import cpu_path  # pylint: disable=wrong-import-position
+from vid2depth_indoor import startup  # pylint: disable=wrong-import-position
 
 if __name__ == '__main__':  # Before TensorFlow loads: the start-up line and oneDNN's choice.
   cpu_path.choose('bench_filters', 320 * 192)
+  startup.import_tensorflow()  # Without Keras' optional scipy and matplotlib.
 
 import numpy as np  # pylint: disable=wrong-import-position
 import scipy.ndimage as ndi  # pylint: disable=wrong-import-position

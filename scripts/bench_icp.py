@@ -217,7 +217,9 @@ def main() -> int:
   args.reference_repeats = max(1, args.reference_repeats)
 
   from vid2depth_indoor import cpu_path  # pylint: disable=import-outside-toplevel
+  from vid2depth_indoor import startup  # pylint: disable=import-outside-toplevel
   cpu_path.choose('bench_icp', 320 * 192)
+  startup.import_tensorflow()  # Without Keras' optional scipy and matplotlib.
   import tensorflow as tf  # pylint: disable=import-outside-toplevel
   from vid2depth_indoor.ops import icp as icp_op  # pylint: disable=import-outside-toplevel
   icp_op.icp_library()  # Fail early, with the loader's message, if the op is not built.

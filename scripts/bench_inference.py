@@ -115,7 +115,9 @@ def main():
   WIDTH, HEIGHT = (int(v) for v in args.size.lower().split('x'))
 
   from vid2depth_indoor import cpu_path  # pylint: disable=import-outside-toplevel
+  from vid2depth_indoor import startup  # pylint: disable=import-outside-toplevel
   cpu_path.choose('bench_inference', WIDTH * HEIGHT)
+  startup.import_tensorflow()  # Without Keras' optional scipy and matplotlib.
   import tensorflow as tf  # pylint: disable=import-outside-toplevel
   if args.threads:
     tf.config.threading.set_intra_op_parallelism_threads(args.threads)

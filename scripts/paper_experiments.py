@@ -68,6 +68,7 @@ from absl import logging
 import numpy as np
 
 from vid2depth_indoor import config as config_lib
+from vid2depth_indoor import startup
 # The example grid lives in the library (the demo draws one too); its names stay importable here.
 from vid2depth_indoor.evaluation.figures import (  # pylint: disable=unused-import
     EXAMPLES_COLORMAP, GRID_HEADER_PX, MIN_CELL_WIDTH, example_grid, grid_layout, pick_examples)
@@ -1027,6 +1028,7 @@ def experiment(progress: Progress) -> None:
                                           if m.filter != 'none' else '') for m in rows))
     return
 
+  startup.import_tensorflow()  # For the export and inference stages, without Keras' extras.
   os.makedirs(FLAGS.output_dir, exist_ok=True)
   markdown = ['# Paper experiments', '']
   text = []

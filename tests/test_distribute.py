@@ -170,6 +170,8 @@ def test_mirrored_training_validates_and_its_checkpoint_resumes_on_one_device(
   assert any(ln.startswith('val step 2 | AbsRel ') for ln in output.splitlines()), output
   assert tf.train.latest_checkpoint(str(run_dir)).endswith('model-2')
   assert tf.train.latest_checkpoint(str(run_dir / 'best'))
+  # matplotlib was hidden while TensorFlow loaded (startup.py) and draws the curve afterwards.
+  assert (run_dir / 'learning_curve.png').read_bytes()[:4] == b'\x89PNG'
   assert ' I1' not in output and '\nI1' not in output  # TensorFlow's INFO lines stay quiet.
   # The checkpoint is an ordinary one: a single-device run resumes it and export's loader
   # reads it.

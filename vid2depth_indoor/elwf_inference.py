@@ -56,6 +56,7 @@ import numpy as np
 from vid2depth_indoor import app_flags
 from vid2depth_indoor import config as config_lib
 from vid2depth_indoor import cpu_path
+from vid2depth_indoor import startup
 from vid2depth_indoor import output_dirs
 from vid2depth_indoor.data import format as format_lib
 
@@ -286,6 +287,7 @@ def main(argv):
     except tflite_export.TFLiteExportError as e:
       app_flags.fail(str(e))
   cpu_path.choose('elwf_inference', cpu_path.saved_model_pixels(FLAGS.model_dirs))
+  startup.import_tensorflow()  # Without Keras' optional scipy and matplotlib.
   # TensorFlow is imported only once the flags are known to be good: --help stays fast.
   import tensorflow as tf  # pylint: disable=import-outside-toplevel
   from vid2depth_indoor import ensemble  # pylint: disable=import-outside-toplevel

@@ -43,6 +43,7 @@ from absl import logging
 from vid2depth_indoor import app_flags
 from vid2depth_indoor import config as config_lib
 from vid2depth_indoor import cpu_path
+from vid2depth_indoor import startup
 
 FLAGS = flags.FLAGS
 
@@ -109,6 +110,7 @@ def main(argv):
   elif FLAGS['tflite_quantization'].present or FLAGS.representative_data:
     app_flags.fail('--tflite_quantization and --representative_data need --tflite_path')
   cpu_path.choose('export', experiment.data.img_height * experiment.data.img_width)
+  startup.import_tensorflow()  # Without Keras' optional scipy and matplotlib.
   # TensorFlow is imported only once the flags are known to be good: --help stays fast.
   from vid2depth_indoor import export_lib  # pylint: disable=import-outside-toplevel
   from vid2depth_indoor import tflite_export  # pylint: disable=import-outside-toplevel

@@ -27,6 +27,7 @@ from absl import flags
 
 from vid2depth_indoor import app_flags
 from vid2depth_indoor import config as config_lib
+from vid2depth_indoor import startup
 
 FLAGS = flags.FLAGS
 
@@ -55,6 +56,7 @@ def main(argv):
     if not getattr(options, name):
       app_flags.fail(f'--{name} is required (e.g. --{name}={example})')
   # TensorFlow is imported only once the flags are known to be good: --help stays fast.
+  startup.import_tensorflow()  # Without Keras' optional scipy and matplotlib.
   from vid2depth_indoor import checkpoint_import  # pylint: disable=import-outside-toplevel
   try:
     result = checkpoint_import.import_checkpoint(

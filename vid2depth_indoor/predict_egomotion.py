@@ -38,6 +38,7 @@ from absl import logging
 
 from vid2depth_indoor import app_flags
 from vid2depth_indoor import config as config_lib
+from vid2depth_indoor import startup
 from vid2depth_indoor.evaluation import egomotion_predictions as ego_io
 
 FLAGS = flags.FLAGS
@@ -87,6 +88,7 @@ def main(argv):
     app_flags.fail(str(e))
   print(f'{FLAGS.dataset_dir}: {len(frames)} frames (rgb.txt order), '
         f'{sum(f.pose is not None for f in frames)} with a ground-truth pose', flush=True)
+  startup.import_tensorflow()  # Without Keras' optional scipy and matplotlib.
   import tensorflow as tf  # pylint: disable=import-outside-toplevel
   try:
     model = ego_io.open_model(FLAGS.model_dir, FLAGS.seq_length, FLAGS.img_height,

@@ -52,6 +52,7 @@ import numpy as np
 from vid2depth_indoor import app_flags
 from vid2depth_indoor import config as config_lib
 from vid2depth_indoor import cpu_path
+from vid2depth_indoor import startup
 from vid2depth_indoor import output_dirs
 from vid2depth_indoor.data import format as format_lib
 
@@ -365,6 +366,7 @@ def main(argv):
   except StreamError as e:
     app_flags.fail(str(e))
   cpu_path.choose('stream', cpu_path.saved_model_pixels(saved_models))
+  startup.import_tensorflow()  # Without Keras' optional scipy and matplotlib.
   import cv2  # pylint: disable=import-outside-toplevel
   import tensorflow as tf  # pylint: disable=import-outside-toplevel
   from vid2depth_indoor import ensemble  # pylint: disable=import-outside-toplevel

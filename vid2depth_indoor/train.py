@@ -26,6 +26,7 @@ from absl import logging as absl_logging
 from vid2depth_indoor import app_flags
 from vid2depth_indoor import config as config_lib
 from vid2depth_indoor import cpu_path
+from vid2depth_indoor import startup
 
 FLAGS = flags.FLAGS
 
@@ -72,6 +73,7 @@ def main(argv):
   except config_lib.ConfigError as e:
     app_flags.fail(str(e))
   cpu_path.choose('train', experiment.data.img_height * experiment.data.img_width)
+  startup.import_tensorflow()  # Without Keras' optional scipy and matplotlib.
   if not FLAGS['verbosity'].present:  # TensorFlow's INFO lines (a saver's timings, every
     absl_logging.set_verbosity(absl_logging.WARNING)  # all-reduce under tf.distribute): -v 0.
   # TensorFlow is imported only once the flags are known to be good: --help stays fast.

@@ -1,0 +1,54 @@
+"""Importing TensorFlow without the optional packages that Keras loads and these programs never use.
+
+`import tensorflow` imports Keras, and Keras 3 imports matplotlib.pyplot (for its image-gallery
+plot) and scipy.signal and scipy.io (for its audio datasets) whenever they are installed: with
+the `charts` or `test` extra, or any scientific Python environment. Neither is used by these
+programs through Keras. Measured on the AVX2-only EPYC (2 cores, TensorFlow 2.22, Keras 3.16,
+README, Set-up): `import tensorflow` took 10.1 s with both installed and 6.8 s with them hidden.
+
+`import_tensorflow()` imports TensorFlow and Keras with scipy and matplotlib hidden from the
+import system while they load (Keras then keeps its own "not installed" fallbacks), and then
+un-hides them: this process can still import both later (the learning-curve picture imports
+matplotlib when it draws). A package already imported before the call is left alone. Programs
+call it right after `cpu_path.choose()`; library users who import TensorFlow themselves are not
+affected.
+"""
+
+from __future__ import annotations
+
+import importlib.abc
+import sys
+from typing import Sequence
+
+# Top-level packages that Keras imports only for features these programs do not use.
+HIDDEN = ('scipy', 'matplotlib')
+
+
+class _Hide(importlib.abc.MetaPathFinder):
+  """A finder that refuses the given top-level packages and everything under them."""
+
+  def __init__(self, names: Sequence[str]):
+    self.names = frozenset(names)
+
+  def find_spec(self, fullname, path=None, target=None):  # pylint: disable=unused-argument
+    if fullname.partition('.')[0] in self.names:
+      raise ModuleNotFoundError(f'{fullname} hidden while TensorFlow loads', name=fullname)
+    return None
+
+
+def import_tensorflow(hidden: Sequence[str] = HIDDEN):
+  """Imports and returns tensorflow (and keras) with `hidden` packages out of sight meanwhile.
+
+  Packages of `hidden` that are already imported stay as they are; so does a TensorFlow that is
+  already imported.
+  """
+  if 'tensorflow' in sys.modules:
+    return sys.modules['tensorflow']
+  finder = _Hide([name for name in hidden if name not in sys.modules])
+  sys.meta_path.insert(0, finder)
+  try:
+    import tensorflow  # pylint: disable=import-outside-toplevel
+    import keras  # pylint: disable=import-outside-toplevel,unused-import
+  finally:
+    sys.meta_path.remove(finder)
+  return tensorflow
