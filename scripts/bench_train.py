@@ -178,9 +178,13 @@ def main():
   print(f'TensorFlow {tf.__version__}; {os.cpu_count()} CPUs; '
         f'{args.width}x{args.height}, batch {args.batch_size}, 3 frames, '
         f'icp_weight {args.icp_weight}, xla {args.xla}, conv_backward {args.conv_backward}')
-  peaks = {'float32': matmul_peak(tf.float32), 'mixed_bfloat16': matmul_peak(tf.bfloat16)}
-  print(f'measured matmul peak: float32 {peaks["float32"] / 1e9:.0f} GFLOP/s, '
-        f'bfloat16 {peaks["mixed_bfloat16"] / 1e9:.0f} GFLOP/s (4096^3, best of 8)')
+  # The bfloat16 peak only when a bfloat16 row needs it (emulated on AVX2 CPUs: about 20 s).
+  peaks = {'float32': matmul_peak(tf.float32)}
+  peak_text = f'float32 {peaks["float32"] / 1e9:.0f} GFLOP/s'
+  if 'mixed_bfloat16' in args.precisions.split(','):
+    peaks['mixed_bfloat16'] = matmul_peak(tf.bfloat16)
+    peak_text += f', bfloat16 {peaks["mixed_bfloat16"] / 1e9:.0f} GFLOP/s'
+  print(f'measured matmul peak: {peak_text} (4096^3, best of 8)')
   anchors = [run_anchor(args)] if args.compare_sfm else []
   rows, icp_ratios, grad_ratios = [], [], []
   for mode in args.modes.split(','):
