@@ -185,8 +185,8 @@ class FusedAdam(keras.optimizers.Adam):
   The kernel is what TF1's AdamOptimizer (the original vid2depth's) runs, with the same
   arithmetic as Keras' update_step: m += (g - m)(1 - b1); v += (g^2 - v)(1 - b2);
   w -= lr_t m / (sqrt(v) + eps), lr_t = lr sqrt(1 - b2^t) / (1 - b1^t). One kernel pass over
-  each variable instead of about ten element-wise ops: the train step's graph loses about 1,200
-  ops and its trace a third of its time (README, Benchmarks). The variables, their names and
+  each variable instead of about ten element-wise ops (80 variables): the train step's trace at
+  64x32 took 9.7 s instead of 14.2 s (README, Benchmarks). The variables, their names and
   checkpoints are Keras Adam's. AMSGrad and sparse gradients keep Keras' update.
   """
 
