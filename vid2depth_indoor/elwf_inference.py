@@ -56,8 +56,8 @@ import numpy as np
 from vid2depth_indoor import app_flags
 from vid2depth_indoor import config as config_lib
 from vid2depth_indoor import cpu_path
-from vid2depth_indoor import startup
 from vid2depth_indoor import output_dirs
+from vid2depth_indoor import startup
 from vid2depth_indoor.data import format as format_lib
 
 FLAGS = flags.FLAGS
