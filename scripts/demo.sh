@@ -128,9 +128,14 @@ for MEMBER in unflipped flipped; do
   CKPT="$WORK/checkpoints/$MEMBER"
   MEMBER_STEPS=$(flag_value train_steps "$MEMBER_FLAGS")
   VAL_FREQ=$(( (MEMBER_STEPS + 7) / 8 )); [ "$VAL_FREQ" -ge 1 ] || VAL_FREQ=1
-  VAL_ARGS=(--val_list="$DATA/test.txt" --val_freq=$VAL_FREQ --val_max_frames=$VAL_MAX_FRAMES)
+  # Only the unflipped member validates: its curve is the one drawn (validation changes no
+  # weight; skipping it saves the flipped member about 25 s).
+  VAL_ARGS=()
+  if [ "$MEMBER" = unflipped ]; then
+    VAL_ARGS=(--val_list="$DATA/test.txt" --val_freq=$VAL_FREQ --val_max_frames=$VAL_MAX_FRAMES)
+  fi
   # The settings: the flagfile's flags as train.py reads them, then the demo's own.
-  TRAIN_SETTINGS="$MEMBER_FLAGS"$'\n'"$(printf '%s\n' "${VAL_ARGS[@]}")"
+  TRAIN_SETTINGS="$MEMBER_FLAGS"$'\n'"$(printf '%s\n' ${VAL_ARGS[@]+"${VAL_ARGS[@]}"})"
   if needs_run "$CKPT" "$TRAIN_SETTINGS" "$DATA"; then
     # An interrupted run resumes; one with other settings or older data starts afresh.
     if [ -d "$CKPT" ] && { [ "$(cat "$CKPT/.demo_started" 2>/dev/null)" != "$TRAIN_SETTINGS" ] ||
@@ -143,7 +148,7 @@ for MEMBER in unflipped flipped; do
       "every $VAL_FREQ; progress in $LOGS/train_$MEMBER.log)"
     # Progress lines (steps/s, ETA, validation) are shown as they come; all goes to the log.
     if ! "$PY" -u "$ROOT/vid2depth_indoor/train.py" --flagfile="$FLAGFILE" --data_dir="$DATA" \
-        --checkpoint_dir="$CKPT" "${VAL_ARGS[@]}" 2>&1 | tee "$LOGS/train_$MEMBER.log" |
+        --checkpoint_dir="$CKPT" ${VAL_ARGS[@]+"${VAL_ARGS[@]}"} 2>&1 | tee "$LOGS/train_$MEMBER.log" |
         grep --line-buffered -E '^(step |val step |done at|batch-norm|resuming|error|learning_c)'
     then
       echo "[demo] training failed (full output: $LOGS/train_$MEMBER.log)" >&2
@@ -175,9 +180,13 @@ predict() {  # predict NAME MODEL_DIRS FILTER
     mark_done "$out" "$settings"
   fi
 }
-predict ours "$U" none
-predict ours_elwf "$U,$F" none
-predict ours_elwf_median "$U,$F" median
+# The three prediction sets side by side: half of each program's time is single-threaded
+# start-up (TensorFlow's import, loading the SavedModels), which the others' inference overlaps.
+PIDS=()
+predict ours "$U" none & PIDS+=($!)
+predict ours_elwf "$U,$F" none & PIDS+=($!)
+predict ours_elwf_median "$U,$F" median & PIDS+=($!)
+for PID in "${PIDS[@]}"; do wait "$PID" || { kill "${PIDS[@]}" 2>/dev/null; exit 1; }; done
 
 step "evaluating against the rendered depth"
 METHODS="Ours=$PRED/ours,Ours + ELWF=$PRED/ours_elwf"

@@ -129,7 +129,7 @@ def test_example_grid_script_without_matplotlib_draws_nothing(tmp_path, monkeypa
 
 def test_demo_uses_the_recipes_levers():
   """The demo's members train with the indoor recipe's flags, changed only where README's demo
-  section says (step count and its checkpoint cadence, smoothness weight); gen_data gets the
+  section says (step count and its checkpoint cadence, smoothness weight, learning rate); gen_data gets the
   recipe's gen_data half."""
   from vid2depth_indoor import app_flags  # pylint: disable=import-outside-toplevel
 
@@ -146,7 +146,7 @@ def test_demo_uses_the_recipes_levers():
       ['x', f'--flagfile={FLAGFILES / "synthetic_demo_flipped.flags"}'])[1:])
   changed = {k for k in set(recipe) | set(demo) if recipe.get(k) != demo.get(k)}
   assert changed == {'train_steps', 'summary_freq', 'save_freq', 'smooth_weight',
-                     'flip_images'}, changed
+                     'learning_rate', 'flip_images'}, changed
   for lever in ('min_reprojection', 'noautomask'):
     assert lever in demo
   assert demo['disp_activation'] == 'centered_sigmoid' and demo['learning_rate_decay'] == 'cosine'
