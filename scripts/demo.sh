@@ -144,8 +144,9 @@ for MEMBER in unflipped flipped; do
       rm -rf "$CKPT"
     fi
     mkdir -p "$CKPT"; printf '%s\n' "$TRAIN_SETTINGS" >"$CKPT/.demo_started"
-    step "training the $MEMBER model ($(basename "$FLAGFILE"), $MEMBER_STEPS steps, validating" \
-      "every $VAL_FREQ; progress in $LOGS/train_$MEMBER.log)"
+    VAL_TEXT="no validation"; [ ${#VAL_ARGS[@]} -eq 0 ] || VAL_TEXT="validating every $VAL_FREQ"
+    step "training the $MEMBER model ($(basename "$FLAGFILE"), $MEMBER_STEPS steps, $VAL_TEXT;" \
+      "progress in $LOGS/train_$MEMBER.log)"
     # Progress lines (steps/s, ETA, validation) are shown as they come; all goes to the log.
     if ! "$PY" -u "$ROOT/vid2depth_indoor/train.py" --flagfile="$FLAGFILE" --data_dir="$DATA" \
         --checkpoint_dir="$CKPT" ${VAL_ARGS[@]+"${VAL_ARGS[@]}"} 2>&1 | tee "$LOGS/train_$MEMBER.log" |
