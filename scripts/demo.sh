@@ -129,7 +129,7 @@ for MEMBER in unflipped flipped; do
   MEMBER_STEPS=$(flag_value train_steps "$MEMBER_FLAGS")
   VAL_FREQ=$(( (MEMBER_STEPS + 7) / 8 )); [ "$VAL_FREQ" -ge 1 ] || VAL_FREQ=1
   # Only the unflipped member validates: its curve is the one drawn (validation changes no
-  # weight; skipping it saves the flipped member about 25 s).
+  # weight; skipping it saved the flipped member about 20 s).
   VAL_ARGS=()
   if [ "$MEMBER" = unflipped ]; then
     VAL_ARGS=(--val_list="$DATA/test.txt" --val_freq=$VAL_FREQ --val_max_frames=$VAL_MAX_FRAMES)
@@ -149,7 +149,8 @@ for MEMBER in unflipped flipped; do
       "progress in $LOGS/train_$MEMBER.log)"
     # Progress lines (steps/s, ETA, validation) are shown as they come; all goes to the log.
     if ! "$PY" -u "$ROOT/vid2depth_indoor/train.py" --flagfile="$FLAGFILE" --data_dir="$DATA" \
-        --checkpoint_dir="$CKPT" ${VAL_ARGS[@]+"${VAL_ARGS[@]}"} 2>&1 | tee "$LOGS/train_$MEMBER.log" |
+        --checkpoint_dir="$CKPT" ${VAL_ARGS[@]+"${VAL_ARGS[@]}"} 2>&1 |
+        tee "$LOGS/train_$MEMBER.log" |
         grep --line-buffered -E '^(step |val step |done at|batch-norm|resuming|error|learning_c)'
     then
       echo "[demo] training failed (full output: $LOGS/train_$MEMBER.log)" >&2
@@ -181,8 +182,9 @@ predict() {  # predict NAME MODEL_DIRS FILTER
     mark_done "$out" "$settings"
   fi
 }
-# The three prediction sets side by side: half of each program's time is single-threaded
-# start-up (TensorFlow's import, loading the SavedModels), which the others' inference overlaps.
+# The three prediction sets side by side: most of each program's time is single-threaded
+# start-up (TensorFlow's import, loading the SavedModels), which the others' inference overlaps
+# (measured 111 s one after another, 70 s side by side).
 PIDS=()
 predict ours "$U" none & PIDS+=($!)
 predict ours_elwf "$U,$F" none & PIDS+=($!)

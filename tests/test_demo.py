@@ -129,8 +129,8 @@ def test_example_grid_script_without_matplotlib_draws_nothing(tmp_path, monkeypa
 
 def test_demo_uses_the_recipes_levers():
   """The demo's members train with the indoor recipe's flags, changed only where README's demo
-  section says (step count and its checkpoint cadence, smoothness weight, learning rate); gen_data gets the
-  recipe's gen_data half."""
+  section says (step count and its checkpoint cadence, smoothness weight, learning rate);
+  gen_data gets the recipe's gen_data half."""
   from vid2depth_indoor import app_flags  # pylint: disable=import-outside-toplevel
 
   def last_values(flags):
