@@ -31,6 +31,16 @@ os.environ.setdefault('TF_CPP_MIN_LOG_LEVEL', '2')
 os.environ.setdefault('VID2DEPTH_CONV_BACKWARD', 'native')
 os.environ.setdefault('VID2DEPTH_CACHE_DIR',
                       os.path.join(tempfile.gettempdir(), 'vid2depth_test_cache'))
+# No graph optimisation (Grappler) in the suite's processes and the programs they start: its
+# graphs run a few steps, where optimising costs more than it saves (vid2depth_indoor/
+# startup.py). tests/test_bench_train.py runs its program with it on, TensorFlow's default.
+os.environ.setdefault('VID2DEPTH_GRAPH_OPTIMIZATION', 'off')
+
+import tensorflow as tf  # pylint: disable=g-import-not-at-top,wrong-import-position
+
+from vid2depth_indoor import startup  # pylint: disable=g-import-not-at-top,wrong-import-position
+
+startup.configure_graph_optimization(tf)
 
 
 def in_ci() -> bool:

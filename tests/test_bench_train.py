@@ -29,7 +29,8 @@ def test_anchor_and_icp_ratios_are_printed_from_one_run(tmp_path):
        '--steps=1', '--modes=paper', '--precisions=float32', '--icp_weight=0.1',
        '--conv_backward=both', f'--compare_sfm={sys.executable}', f'--anchor_dir={anchor_dir}'],
       capture_output=True, text=True, timeout=600, cwd=REPO_ROOT,
-      env=dict(os.environ, TF_CPP_MIN_LOG_LEVEL='2'))
+      # Grappler on, as users run it (the rest of the suite turns it off: tests/conftest.py).
+      env=dict(os.environ, TF_CPP_MIN_LOG_LEVEL='2', VID2DEPTH_GRAPH_OPTIMIZATION='on'))
   assert proc.returncode == 0, proc.stderr[-3000:]
   out = proc.stdout
   assert out.startswith('[bench_train] CPU: ')

@@ -1,6 +1,7 @@
 """startup.import_tensorflow: TensorFlow and Keras load without scipy and matplotlib, which stay
-importable afterwards."""
+importable afterwards; VID2DEPTH_GRAPH_OPTIMIZATION turns Grappler off or leaves it on."""
 
+import os
 import subprocess
 import sys
 import textwrap
@@ -10,11 +11,42 @@ import pytest
 from tests.conftest import REPO_ROOT
 
 
-def _run(code):
+def _run(code, env=None):
   proc = subprocess.run([sys.executable, '-c', textwrap.dedent(code)], capture_output=True,
-                        text=True, timeout=300, cwd=REPO_ROOT)
+                        text=True, timeout=300, cwd=REPO_ROOT, env=env)
   assert proc.returncode == 0, proc.stderr[-3000:]
   return dict(line.split('=', 1) for line in proc.stdout.splitlines() if '=' in line)
+
+
+_GRAPPLER = '''
+    from vid2depth_indoor import startup
+    tf = startup.import_tensorflow()
+    options = tf.config.optimizer.get_experimental_options()
+    print('disabled=' + str(options.get('disable_meta_optimizer', False)))
+'''
+
+
+@pytest.mark.parametrize('value, disabled', [('off', 'True'), ('on', 'False'), ('', 'False'),
+                                             (None, 'False')])
+def test_graph_optimization_env_turns_grappler_off_only_when_asked(value, disabled):
+  from vid2depth_indoor import startup  # pylint: disable=import-outside-toplevel
+  env = {k: v for k, v in os.environ.items() if k != startup.GRAPH_OPTIMIZATION_ENV}
+  if value is not None:
+    env[startup.GRAPH_OPTIMIZATION_ENV] = value
+  assert _run(_GRAPPLER, env) == {'disabled': disabled}
+
+
+def test_graph_optimization_env_rejects_other_values_in_one_line():
+  from vid2depth_indoor import startup  # pylint: disable=import-outside-toplevel
+
+  class NoTf:  # Never reached: the value is checked first.
+    config = None
+
+  with pytest.raises(SystemExit, match=r"^error: VID2DEPTH_GRAPH_OPTIMIZATION='fast': expected "
+                                       r'on or off \(off: no graph optimisation, for short runs\)$'):
+    startup.configure_graph_optimization(NoTf, {startup.GRAPH_OPTIMIZATION_ENV: 'fast'})
+  assert startup.configure_graph_optimization(NoTf, {startup.GRAPH_OPTIMIZATION_ENV: ' ON '}) == 'on'
+
 
 
 def test_tensorflow_loads_without_scipy_and_matplotlib_which_import_afterwards():

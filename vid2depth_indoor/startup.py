@@ -12,13 +12,23 @@ un-hides them: this process can still import both later (the learning-curve pict
 matplotlib when it draws). A package already imported before the call is left alone. Programs
 call it right after `cpu_path.choose()`; library users who import TensorFlow themselves are not
 affected.
+
+It also applies VID2DEPTH_GRAPH_OPTIMIZATION (`configure_graph_optimization`): 'off' turns
+TensorFlow's graph optimiser (Grappler) off for this process. That only pays for short-lived
+graphs, which is what the test suite runs: a train step at 64x32 then took 3.6 s instead of
+8.2-9.9 s for its first call, and its later steps were no slower (README, Tests). A long run
+wants it on, the default.
 """
 
 from __future__ import annotations
 
 import importlib.abc
+import os
 import sys
-from typing import Sequence
+from typing import Mapping, Sequence
+
+GRAPH_OPTIMIZATION_ENV = 'VID2DEPTH_GRAPH_OPTIMIZATION'
+GRAPH_OPTIMIZATION_CHOICES = ('on', 'off')
 
 # Top-level packages that Keras imports only for features these programs do not use.
 HIDDEN = ('scipy', 'matplotlib')
@@ -51,4 +61,23 @@ def import_tensorflow(hidden: Sequence[str] = HIDDEN):
     import keras  # pylint: disable=import-outside-toplevel,unused-import
   finally:
     sys.meta_path.remove(finder)
+  configure_graph_optimization(tensorflow)
   return tensorflow
+
+
+def configure_graph_optimization(tf, environ: Mapping[str, str] = os.environ) -> str:
+  """Applies VID2DEPTH_GRAPH_OPTIMIZATION ('on', the default, or 'off') to `tf`; returns it.
+
+  Call it before the first tf.function runs. 'off' disables Grappler's meta optimiser
+  (tf.config.optimizer's disable_meta_optimizer); 'on' leaves TensorFlow's setting alone.
+
+  Raises:
+    SystemExit: a one-line error for any other value.
+  """
+  value = environ.get(GRAPH_OPTIMIZATION_ENV, 'on').strip().lower() or 'on'
+  if value not in GRAPH_OPTIMIZATION_CHOICES:
+    raise SystemExit(f'error: {GRAPH_OPTIMIZATION_ENV}={environ[GRAPH_OPTIMIZATION_ENV]!r}: '
+                     f'expected on or off (off: no graph optimisation, for short runs)')
+  if value == 'off':
+    tf.config.optimizer.set_experimental_options({'disable_meta_optimizer': True})
+  return value
