@@ -42,11 +42,12 @@ def test_graph_optimization_env_rejects_other_values_in_one_line():
   class NoTf:  # Never reached: the value is checked first.
     config = None
 
-  with pytest.raises(SystemExit, match=r"^error: VID2DEPTH_GRAPH_OPTIMIZATION='fast': expected "
-                                       r'on or off \(off: no graph optimisation, for short runs\)$'):
+  message = (r"^error: VID2DEPTH_GRAPH_OPTIMIZATION='fast': expected on or off "
+             r'\(off: no graph optimisation, for short runs\)$')
+  with pytest.raises(SystemExit, match=message):
     startup.configure_graph_optimization(NoTf, {startup.GRAPH_OPTIMIZATION_ENV: 'fast'})
-  assert startup.configure_graph_optimization(NoTf, {startup.GRAPH_OPTIMIZATION_ENV: ' ON '}) == 'on'
-
+  assert startup.configure_graph_optimization(
+      NoTf, {startup.GRAPH_OPTIMIZATION_ENV: ' ON '}) == 'on'
 
 
 def test_tensorflow_loads_without_scipy_and_matplotlib_which_import_afterwards():

@@ -16,7 +16,7 @@ affected.
 It also applies VID2DEPTH_GRAPH_OPTIMIZATION (`configure_graph_optimization`): 'off' turns
 TensorFlow's graph optimiser (Grappler) off for this process. That only pays for short-lived
 graphs, which is what the test suite runs: a train step at 64x32 then took 3.6 s instead of
-8.2-9.9 s for its first call, and its later steps were no slower (README, Tests). A long run
+8.2-9.9 s for its first call, and its later steps were no slower (README, Start-up). A long run
 wants it on, the default.
 """
 
