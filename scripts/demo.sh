@@ -130,9 +130,10 @@ for MEMBER in unflipped flipped; do
   VAL_FREQ=$(( (MEMBER_STEPS + 7) / 8 )); [ "$VAL_FREQ" -ge 1 ] || VAL_FREQ=1
   # Only the unflipped member validates: its curve is the one drawn (validation changes no
   # weight; skipping it saved the flipped member about 20 s).
-  VAL_ARGS=()
+  VAL_ARGS=(); VAL_TEXT="no validation"
   if [ "$MEMBER" = unflipped ]; then
     VAL_ARGS=(--val_list="$DATA/test.txt" --val_freq=$VAL_FREQ --val_max_frames=$VAL_MAX_FRAMES)
+    VAL_TEXT="validating every $VAL_FREQ"
   fi
   # The settings: the flagfile's flags as train.py reads them, then the demo's own.
   TRAIN_SETTINGS="$MEMBER_FLAGS"$'\n'"$(printf '%s\n' ${VAL_ARGS[@]+"${VAL_ARGS[@]}"})"
@@ -144,7 +145,6 @@ for MEMBER in unflipped flipped; do
       rm -rf "$CKPT"
     fi
     mkdir -p "$CKPT"; printf '%s\n' "$TRAIN_SETTINGS" >"$CKPT/.demo_started"
-    VAL_TEXT="no validation"; [ ${#VAL_ARGS[@]} -eq 0 ] || VAL_TEXT="validating every $VAL_FREQ"
     step "training the $MEMBER model ($(basename "$FLAGFILE"), $MEMBER_STEPS steps, $VAL_TEXT;" \
       "progress in $LOGS/train_$MEMBER.log)"
     # Progress lines (steps/s, ETA, validation) are shown as they come; all goes to the log.

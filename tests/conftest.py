@@ -32,8 +32,9 @@ os.environ.setdefault('VID2DEPTH_CONV_BACKWARD', 'native')
 os.environ.setdefault('VID2DEPTH_CACHE_DIR',
                       os.path.join(tempfile.gettempdir(), 'vid2depth_test_cache'))
 # No graph optimisation (Grappler) in the suite's processes and the programs they start: its
-# graphs run a few steps, where optimising costs more than it saves (vid2depth_indoor/
-# startup.py). tests/test_bench_train.py runs its program with it on, TensorFlow's default.
+# graphs run a few steps, where optimising mostly costs more than it saves (vid2depth_indoor/
+# startup.py; README, Tests: a few per cent of the suite at most). tests/test_bench_train.py
+# runs its program with it on, TensorFlow's default.
 os.environ.setdefault('VID2DEPTH_GRAPH_OPTIMIZATION', 'off')
 
 import tensorflow as tf  # pylint: disable=g-import-not-at-top,wrong-import-position
