@@ -88,6 +88,7 @@ def world(module_tmp):
   """{name: path} of the inputs the cases refer to as {name}."""
   root = module_tmp('matrix')
   w = {'out': str(root / 'out'), 'nope': str(root / 'does_not_exist')}
+  w['no_tensorflow'] = _no_tensorflow(root / 'no_tensorflow')
   seq = fakes.write_sequence(root / 'seq', 12)
   data = root / 'data'
   fakes.generate(seq, data, img_width=64, img_height=32, sample_every=2)
@@ -263,6 +264,11 @@ CASES = [
      ['bogus_flag']),
     ('train-missing_checkpoint_dir', T, ['--data_dir={data}'], ['--checkpoint_dir']),
     ('train-missing_data_dir', T, ['--checkpoint_dir={out}'], ['--data_dir']),
+    ('train-no_train_list', T, ['--data_dir={empty}', '--checkpoint_dir={out}'],
+     ['{empty}/train.txt', 'gen_data']),
+    ('train-size_not_the_data', T, ['--data_dir={data}', '--checkpoint_dir={out}',
+                                    '--img_width=128', '--img_height=32'],
+     ['strip is 192x32', '384x32', '--img_width']),
     ('train-positional_argument', T, ['--data_dir={data}', '--checkpoint_dir={out}', 'stray'],
      ['stray']),
     ('train-missing_flagfile', T, ['--flagfile={flagfile_missing}'], ['{flagfile_missing}']),
@@ -315,6 +321,14 @@ CASES = [
     ('export-config_is_a_folder', E, ['--checkpoint_dir={cfg_folder}', '--export_dir={out}'],
      ['{cfg_folder}/config.json']),
     ('export-nothing_to_do', E, ['--checkpoint_dir={ckpt}'], ['--export_dir', '--tflite_path']),
+    ('export-tflite_bfloat16', E, ['--checkpoint_dir={ckpt}', '--tflite_path={out}/d.tflite',
+                                   '--precision=bfloat16'], ['--precision=bfloat16', 'float16']),
+    ('export-tflite_int8_without_data', E, ['--checkpoint_dir={ckpt}',
+                                            '--tflite_path={out}/d.tflite',
+                                            '--tflite_quantization=int8'],
+     ['--tflite_quantization=int8', '--representative_data']),
+    ('export-tflite_exists', E, ['--checkpoint_dir={ckpt}', '--tflite_path={afile}'],
+     ['{afile}', '--overwrite']),
     ('export-export_dir_under_a_file', E, ['--checkpoint_dir={ckpt}',
                                            '--export_dir={afile}/sm'],
      ['--export_dir', 'is a file, not a folder']),
@@ -375,6 +389,8 @@ CASES = [
     ('elwf-pp_with_two_models', L, ['--model_dirs={empty},{empty}', '--combine=pp',
                                     '--input={images}', '--output_dir={out}'], ['--combine=pp']),
     ('elwf-unknown_filter', L, ['--model_dirs={empty}', '--filter=mean'], ['--filter=mean']),
+    ('elwf-tflite_median', L, ['--model_dirs={empty}', '--tflite_path={out}/e.tflite',
+                               '--filter=median'], ['MedianFilter2D', '--filter=max']),
     ('elwf-positional_argument', L, ['--model_dirs={empty}', 'stray'], ['stray']),
     ('elwf-missing_flagfile', L, ['--flagfile={flagfile_missing}'], ['{flagfile_missing}']),
     ('elwf-corrupt_saved_model', L, ['--model_dirs={pb_corrupt}', '--input={images}',
@@ -554,10 +570,24 @@ def _fill(text, world, case_id):
   return text.format(**dict(world, out=out))
 
 
+NO_TENSORFLOW = 'imported TensorFlow, but the case table says it is refused before TensorFlow'
+
+
+def _no_tensorflow(root):
+  """A folder whose `tensorflow` package raises on import. On PYTHONPATH it shadows the real
+  one, so a case listed as refused before TensorFlow fails loudly (a traceback naming
+  NO_TENSORFLOW) if its program imports TensorFlow after all, instead of only taking longer."""
+  (root / 'tensorflow').mkdir(parents=True)
+  (root / 'tensorflow' / '__init__.py').write_text(f'raise RuntimeError({NO_TENSORFLOW!r})\n')
+  return str(root)
+
+
 def _run(case, world):
   case_id, program, args = case[:3]
   argv = [_fill(a, world, case_id) for a in args]
-  env = dict(os.environ, PYTHONPATH='', TF_CPP_MIN_LOG_LEVEL='2', CUDA_VISIBLE_DEVICES='')
+  before_tensorflow = len(case) < 5
+  env = dict(os.environ, PYTHONPATH=world['no_tensorflow'] if before_tensorflow else '',
+             TF_CPP_MIN_LOG_LEVEL='2', CUDA_VISIBLE_DEVICES='')
   start = time.perf_counter()
   result = subprocess.run([sys.executable, str(REPO_ROOT / program), *argv], capture_output=True,
                           text=True, timeout=300, cwd=REPO_ROOT, env=env)
@@ -574,8 +604,8 @@ def results(request, world):
   cases = [case for case in CASES if case[0] in selected]
   workers = max(2, min(4, os.cpu_count() or 2))
   with concurrent.futures.ThreadPoolExecutor(workers) as pool:
-    # The TensorFlow cases first: they are the long ones.
-    order = sorted(cases, key=lambda c: len(c) < 4)
+    # The TensorFlow cases (marked by a fifth item) first: they are the long ones.
+    order = sorted(cases, key=lambda c: len(c) < 5)
     futures = {case[0]: pool.submit(_run, case, world) for case in order}
     done = {case_id: future.result() for case_id, future in futures.items()}
   if os.environ.get('VID2DEPTH_MATRIX_TIMES'):
@@ -588,6 +618,7 @@ def results(request, world):
 @pytest.mark.parametrize('case', CASES, ids=CASE_IDS)
 def test_bad_input_is_one_line(case, world, results):
   case_id, program, _, fragments = case[:4]
+  assert NO_TENSORFLOW not in results[case_id].stderr, (case_id, results[case_id].stderr[-3000:])
   line = check_one_line_error(results[case_id], [_fill(f, world, case_id) for f in fragments])
   if len(case) < 5:  # Refused before TensorFlow: no output was written at its output path (at
     # most the settings record of a run that stopped early, which the next run replaces).

@@ -17,7 +17,7 @@ import pytest
 import scipy.ndimage
 import tensorflow as tf
 
-from tests.conftest import REPO_ROOT
+from tests.conftest import REPO_ROOT, startup_line
 from tests.test_ensemble import member_dirs  # pylint: disable=unused-import
 from tests.test_export import HEIGHT, WIDTH, perturb_batch_norm, tiny_experiment
 from tests.test_stream import check_outputs, video  # pylint: disable=unused-import
@@ -196,18 +196,9 @@ def one_line_error(result, *needles):
     assert needle in last, last
 
 
-def test_export_program_refusals(tiny, tmp_path):
-  checkpoint_dir = tiny[2]
-  target = tmp_path / 'depth.tflite'
-  one_line_error(run_program('export.py', f'--checkpoint_dir={checkpoint_dir}',
-                             f'--tflite_path={target}', '--precision=bfloat16'), 'bfloat16')
-  one_line_error(run_program('export.py', f'--checkpoint_dir={checkpoint_dir}',
-                             f'--tflite_path={target}', '--tflite_quantization=int8'),
-                 '--representative_data')
-  target.write_text('mine')
-  one_line_error(run_program('export.py', f'--checkpoint_dir={checkpoint_dir}',
-                             f'--tflite_path={target}'), '--overwrite')
-  one_line_error(run_program('export.py', f'--checkpoint_dir={checkpoint_dir}'), 'nothing to do')
+# The programs' refusals (bfloat16, int8 without --representative_data, an existing file, the
+# median filter) are cases of tests/test_bad_input_matrix.py, which checks that they come
+# before TensorFlow loads.
 
 
 @pytest.mark.slow
@@ -220,6 +211,8 @@ def test_export_program_writes_saved_model_and_tflite(tiny, frames, reference, t
                        '--tflite_quantization=float16', '--overwrite')
   assert result.returncode == 0, result.stderr[-3000:]
   assert 'wrote SavedModel' in result.stdout and 'wrote TensorFlow Lite model' in result.stdout
+  # The oneDNN choice was made before TensorFlow loaded (its refusals are checked without it).
+  assert result.stdout.splitlines()[0] == startup_line('export', HEIGHT * WIDTH)
   assert 'signature depth: image uint8[1, 32, 64, 3]' in result.stdout
   depth = tflite_runner.TFLiteDepthModel(str(target), num_threads=1).depth(frames)['depth']
   assert np.max(np.abs(depth - reference) / reference) <= 1e-2
@@ -262,15 +255,13 @@ def test_elwf_tflite_equals_saved_model_pipeline(member_dirs, elwf_tflites, kind
   assert settings['kind'] == 'pipeline' and settings['pipeline']['ensemble']['filter'] == kind
 
 
-def test_elwf_program_tflite_and_median_refusal(member_dirs, tmp_path):
+def test_elwf_program_writes_tflite(member_dirs, tmp_path):
   target = tmp_path / 'elwf.tflite'
-  one_line_error(run_program('elwf_inference.py', f'--model_dirs={",".join(member_dirs)}',
-                             f'--tflite_path={target}', '--filter=median'),
-                 'MedianFilter2D', '--filter=max')
   result = run_program('elwf_inference.py', f'--model_dirs={",".join(member_dirs)}',
                        f'--tflite_path={target}', '--filter=max', '--filter_size=5')
   assert result.returncode == 0, result.stderr[-3000:]
   assert 'wrote pipeline TensorFlow Lite model' in result.stdout
+  assert result.stdout.splitlines()[0] == startup_line('elwf_inference', HEIGHT * WIDTH)
   assert tflite_runner.TFLiteDepthModel(str(target)).describe()['inputs'] == {
       'image': ('uint8', (1, HEIGHT, WIDTH, 3))}
 

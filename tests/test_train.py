@@ -3,7 +3,6 @@
 All runs are tiny (64x32, batch 2, a few steps) on the session's synthetic gen_data output.
 """
 
-import json
 import os
 import re
 import signal
@@ -33,16 +32,29 @@ def make_experiment(data_dir, checkpoint_dir, **train_overrides):
       train=config_lib.TrainConfig(**train))
 
 
-def test_two_steps_write_checkpoint_config_and_summaries(synthetic_data_dir, tmp_path):
+@pytest.fixture(scope='module')
+def three_steps(synthetic_data_dir, module_tmp):
+  """(experiment, result, log lines) of one 3-step run with batch-norm recalibration.
+
+  Shared by the tests of what a finished run leaves behind (files, resume state, recalibrated
+  statistics): each would otherwise trace its own train step, about 25 s each here.
+  """
   logs = []
-  experiment = make_experiment(synthetic_data_dir, tmp_path / 'run')
+  experiment = make_experiment(synthetic_data_dir, module_tmp('three_steps') / 'run',
+                               train_steps=3, save_freq=3, recalibrate_bn_steps=12)
   result = train_lib.train(experiment, log=logs.append)
-  assert (result.start_step, result.final_step) == (0, 2)
-  assert result.last_checkpoint.endswith('model-2')
-  assert tf.train.latest_checkpoint(str(tmp_path / 'run')) == result.last_checkpoint
+  return experiment, result, logs
+
+
+def test_three_steps_write_checkpoint_config_and_summaries(three_steps):
+  experiment, result, logs = three_steps
+  run_dir = experiment.train.checkpoint_dir
+  assert (result.start_step, result.final_step) == (0, 3)
+  assert result.last_checkpoint.endswith('model-3')
+  assert tf.train.latest_checkpoint(run_dir) == result.last_checkpoint
   # The config beside the checkpoints reads back to the same experiment.
-  assert config_lib.load_config(str(tmp_path / 'run')) == experiment
-  assert any(name.startswith('events.out.tfevents') for name in os.listdir(tmp_path / 'run'))
+  assert config_lib.load_config(run_dir) == experiment
+  assert any(name.startswith('events.out.tfevents') for name in os.listdir(run_dir))
   assert {'total', 'reconstr', 'ssim', 'smooth'} <= set(result.last_terms)
   assert all(np.isfinite(v) for v in result.last_terms.values())
   # Every loss term is weighted exactly once (the default weights, no ICP).
@@ -51,7 +63,7 @@ def test_two_steps_write_checkpoint_config_and_summaries(synthetic_data_dir, tmp
   expected = w.reconstr_weight * t['reconstr'] + w.ssim_weight * t['ssim'] + (
       w.smooth_weight * t['smooth'])
   assert t['total'] == pytest.approx(expected, rel=1e-5)
-  assert any('step 2/2' in line and 'steps/s' in line and 'ETA' in line for line in logs)
+  assert any('step 3/3' in line and 'steps/s' in line and 'ETA' in line for line in logs)
 
 
 def test_vid2depth_mode_trains_a_step(synthetic_data_dir, tmp_path):
@@ -67,10 +79,9 @@ def _optimizer_values(optimizer):
   return {v.path: np.array(v) for v in optimizer.variables}
 
 
-def test_restore_for_resume_restores_step_weights_and_adam_moments(synthetic_data_dir, tmp_path):
-  experiment = make_experiment(synthetic_data_dir, tmp_path / 'run', train_steps=3, save_freq=3)
-  train_lib.train(experiment, log=lambda _: None)
-  path = tf.train.latest_checkpoint(str(tmp_path / 'run'))
+def test_restore_for_resume_restores_step_weights_and_adam_moments(three_steps, tmp_path):
+  experiment = three_steps[0]
+  path = tf.train.latest_checkpoint(experiment.train.checkpoint_dir)
   stored = tf.train.load_checkpoint(path)
   names = stored.get_variable_to_shape_map()
 
@@ -191,12 +202,10 @@ def test_mixed_bfloat16_runs_networks_in_bf16_and_losses_in_float32(synthetic_da
   assert tf.keras.mixed_precision.global_policy().name == 'float32'
 
 
-def test_batch_norm_recalibration_closes_train_inference_gap(synthetic_data_dir, tmp_path,
-                                                             capsys):
-  experiment = make_experiment(synthetic_data_dir, tmp_path / 'run', train_steps=3,
-                               recalibrate_bn_steps=12)
-  result = train_lib.train(experiment, log=print)
+def test_batch_norm_recalibration_closes_train_inference_gap(three_steps):
+  _, result, logs = three_steps
   before, after = result.batch_norm_gap_before, result.batch_norm_gap_after
+  assert any(line.startswith('batch-norm recalibrated over 12 batches') for line in logs), logs
   print(f'train-mode vs inference-mode disparity gap: {before:.3f} before, {after:.3f} after')
   # After 3 steps at decay 0.999 the moving statistics are still near their initial (0, 1).
   assert before > 0.05
@@ -209,21 +218,8 @@ def _run_train_cli(*args):
                         env=dict(os.environ, TF_CPP_MIN_LOG_LEVEL='3'), cwd=REPO_ROOT)
 
 
-def test_cli_missing_data_is_one_line_error(tmp_path):
-  proc = _run_train_cli(f'--data_dir={tmp_path / "nowhere"}', f'--checkpoint_dir={tmp_path}/c')
-  assert proc.returncode == 1
-  errors = [ln for ln in proc.stderr.splitlines() if ln.startswith('error:')]
-  assert len(errors) == 1 and 'train.txt' in errors[0], proc.stderr
-  assert 'Traceback' not in proc.stderr
-
-
-def test_cli_wrong_image_size_is_one_line_error(synthetic_data_dir, tmp_path):
-  proc = _run_train_cli(f'--data_dir={synthetic_data_dir}', f'--checkpoint_dir={tmp_path}/c',
-                        '--img_height=32', '--img_width=128', '--train_steps=1')
-  assert proc.returncode == 1
-  errors = [ln for ln in proc.stderr.splitlines() if ln.startswith('error:')]
-  assert len(errors) == 1 and '128' in errors[0], proc.stderr
-  assert 'Traceback' not in proc.stderr
+# A missing train.txt and strips of another size than the flags are cases of
+# tests/test_bad_input_matrix.py (refused before TensorFlow loads).
 
 
 def test_cli_rejects_unsupported_size_and_unknown_flag(tmp_path):

@@ -186,7 +186,7 @@ def make_train_step(model, strategy: tf.distribute.Strategy) -> Callable:
   supported); the terms are the replicas' means, the maps and outputs the first replica's.
   """
   if not is_distributed(strategy):
-    return tf.function(model.train_step)
+    return tf.function(model.train_step, autograph=False)
   replicas = strategy.num_replicas_in_sync
   variables = model.trainable_variables
 
@@ -199,7 +199,7 @@ def make_train_step(model, strategy: tf.distribute.Strategy) -> Callable:
   def apply(gradients):
     model.optimizer.apply(gradients, variables)
 
-  @tf.function
+  @tf.function(autograph=False)
   def step(batch):
     terms, maps, outputs, gradients, bad = strategy.run(replica_step, args=(batch,))
     bad = strategy.reduce(tf.distribute.ReduceOp.SUM, bad, axis=None)

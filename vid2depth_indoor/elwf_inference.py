@@ -58,6 +58,7 @@ from vid2depth_indoor import config as config_lib
 from vid2depth_indoor import cpu_path
 from vid2depth_indoor import output_dirs
 from vid2depth_indoor import startup
+from vid2depth_indoor import tflite_options
 from vid2depth_indoor.data import format as format_lib
 
 FLAGS = flags.FLAGS
@@ -279,19 +280,18 @@ def main(argv):
     except (InputError, output_dirs.OutputDirError) as e:
       app_flags.fail(str(e))
   if FLAGS.tflite_path:
-    from vid2depth_indoor import tflite_export  # pylint: disable=import-outside-toplevel
     try:
-      tflite_export.check_pipeline_filter(options)
-      tflite_export.check_options(FLAGS.tflite_path, FLAGS.tflite_quantization,
-                                  FLAGS.representative_data, overwrite=FLAGS.overwrite)
-    except tflite_export.TFLiteExportError as e:
+      tflite_options.check_pipeline_filter(options)
+      tflite_options.check_options(FLAGS.tflite_path, FLAGS.tflite_quantization,
+                                   FLAGS.representative_data, overwrite=FLAGS.overwrite)
+    except tflite_options.TFLiteExportError as e:
       app_flags.fail(str(e))
   cpu_path.choose('elwf_inference', cpu_path.saved_model_pixels(FLAGS.model_dirs))
   startup.import_tensorflow()  # Without Keras' optional scipy and matplotlib.
   # TensorFlow is imported only once the flags are known to be good: --help stays fast.
   import tensorflow as tf  # pylint: disable=import-outside-toplevel
   from vid2depth_indoor import ensemble  # pylint: disable=import-outside-toplevel
-  from vid2depth_indoor import tflite_export  # pylint: disable=import-outside-toplevel,reimported
+  from vid2depth_indoor import tflite_export  # pylint: disable=import-outside-toplevel
   from vid2depth_indoor import export_lib  # pylint: disable=import-outside-toplevel
   from vid2depth_indoor.ops import OpLibraryError  # pylint: disable=import-outside-toplevel
   try:

@@ -335,7 +335,7 @@ def make_pipeline(members: Sequence[Member], ensemble: config_lib.EnsembleConfig
   height, width = members[0].height, members[0].width
   members = list(members)
 
-  @tf.function(input_signature=[export_lib.image_spec(3, 'image')])
+  @tf.function(input_signature=[export_lib.image_spec(3, 'image')], autograph=False)
   def pipeline(image):
     image = export_lib.check_image_tensor(image, height, width, 3, export_lib.DEPTH_SIGNATURE)
     disparity = combine_members(members, image, ensemble)

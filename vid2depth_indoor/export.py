@@ -43,7 +43,9 @@ from absl import logging
 from vid2depth_indoor import app_flags
 from vid2depth_indoor import config as config_lib
 from vid2depth_indoor import cpu_path
+from vid2depth_indoor import output_dirs
 from vid2depth_indoor import startup
+from vid2depth_indoor import tflite_options
 
 FLAGS = flags.FLAGS
 
@@ -95,17 +97,21 @@ def main(argv):
     experiment = config_lib.load_config(FLAGS.checkpoint_dir)  # Before TensorFlow: fails fast.
   except config_lib.ConfigError as e:
     app_flags.fail(str(e))
+  if FLAGS.export_dir:
+    try:  # Before TensorFlow, as the other refusals.
+      output_dirs.check_saved_model_dir(FLAGS.export_dir, FLAGS.overwrite)
+    except output_dirs.OutputDirError as e:
+      app_flags.fail(str(e))
   if FLAGS.tflite_path:
     precision = FLAGS.precision if FLAGS['precision'].present else experiment.export.precision
     tflite_checks = dict(tflite_path=FLAGS.tflite_path, quantization=FLAGS.tflite_quantization,
                          representative_data=FLAGS.representative_data, precision=precision,
                          overwrite=FLAGS.overwrite)
     # Refusals (bfloat16, int8 without calibration data, an existing file) before the
-    # checkpoint is loaded.
-    from vid2depth_indoor import tflite_export  # pylint: disable=import-outside-toplevel
+    # checkpoint is loaded, and before TensorFlow.
     try:
-      tflite_export.check_options(**tflite_checks)
-    except tflite_export.TFLiteExportError as e:
+      tflite_options.check_options(**tflite_checks)
+    except tflite_options.TFLiteExportError as e:
       app_flags.fail(str(e))
   elif FLAGS['tflite_quantization'].present or FLAGS.representative_data:
     app_flags.fail('--tflite_quantization and --representative_data need --tflite_path')
@@ -115,8 +121,6 @@ def main(argv):
   from vid2depth_indoor import export_lib  # pylint: disable=import-outside-toplevel
   from vid2depth_indoor import tflite_export  # pylint: disable=import-outside-toplevel
   try:
-    if FLAGS.export_dir:
-      export_lib.prepare_export_dir(FLAGS.export_dir, FLAGS.overwrite)
     model, experiment, export, path = export_lib.load_checkpoint(
         FLAGS.checkpoint_dir, **explicit_export_options())
     print(f'exporting {path} ({experiment.data.img_width}x{experiment.data.img_height}, '

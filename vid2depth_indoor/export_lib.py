@@ -351,14 +351,14 @@ def build_signatures(model, experiment: config_lib.ExperimentConfig,
     return {'egomotion': tf.cast(egomotion_net(to_unit_float(image_stack)), tf.float32)}
 
   if export.jit_compile:
-    depth_core = tf.function(depth_core, jit_compile=True)
-    egomotion_core = tf.function(egomotion_core, jit_compile=True)
+    depth_core = tf.function(depth_core, jit_compile=True, autograph=False)
+    egomotion_core = tf.function(egomotion_core, jit_compile=True, autograph=False)
 
-  @tf.function(input_signature=[image_spec(3, 'image')])
+  @tf.function(input_signature=[image_spec(3, 'image')], autograph=False)
   def depth(image):
     return depth_core(check_image_tensor(image, height, width, 3, DEPTH_SIGNATURE))
 
-  @tf.function(input_signature=[image_spec(3 * seq_length, 'image_stack')])
+  @tf.function(input_signature=[image_spec(3 * seq_length, 'image_stack')], autograph=False)
   def egomotion(image_stack):
     return egomotion_core(check_image_tensor(image_stack, height, width, 3 * seq_length,
                                              EGOMOTION_SIGNATURE))
@@ -399,28 +399,12 @@ def check_export_options(export: config_lib.ExportConfig) -> None:
                       'values); use --precision=float32 with --batch_norm=batch_stats')
 
 
-def prepare_export_dir(export_dir: str, overwrite: bool) -> None:
-  """Raises ExportError unless export_dir is absent, empty, or (with overwrite) a SavedModel."""
-  _prepare_export_dir(export_dir, overwrite)
-
-
 def _prepare_export_dir(export_dir: str, overwrite: bool) -> None:
-  if not export_dir:
-    raise ExportError('no export directory given (--export_dir)')
-  problem = output_dirs.path_problem(export_dir)  # e.g. under a file: one line, no traceback
-  if problem:
-    raise ExportError(f'--export_dir={export_dir}: cannot create this folder: {problem}; '
-                      'choose another --export_dir')
-  if os.path.exists(export_dir):
-    if not os.path.isdir(export_dir):
-      raise ExportError(f'{export_dir} exists and is not a directory; choose another '
-                        '--export_dir')
-    if os.listdir(export_dir):
-      if not overwrite:
-        raise ExportError(f'{export_dir} is not empty; remove it or pass --overwrite')
-      if not os.path.exists(os.path.join(export_dir, 'saved_model.pb')):
-        raise ExportError(f'{export_dir} is not empty and is not a SavedModel; refusing to '
-                          'overwrite it: choose another --export_dir')
+  """Raises ExportError unless export_dir is absent, empty, or (with overwrite) a SavedModel."""
+  try:
+    output_dirs.check_saved_model_dir(export_dir, overwrite)
+  except output_dirs.OutputDirError as e:
+    raise ExportError(str(e)) from None
 
 
 def save_module(module: tf.Module, export_dir: str, signatures: Dict[str, Any],

@@ -102,6 +102,29 @@ def check_output_file(path: str, what: str) -> None:
                          f'{what}')
 
 
+def check_saved_model_dir(export_dir: str, overwrite: bool, what: str = '--export_dir') -> None:
+  """Raises OutputDirError unless export_dir is absent, empty, or (with overwrite) a SavedModel.
+
+  A SavedModel folder is replaced whole (export_lib.save_module), so anything else in a
+  non-empty folder is refused rather than deleted.
+  """
+  if not export_dir:
+    raise OutputDirError(f'no export directory given ({what})')
+  problem = path_problem(export_dir)  # e.g. under a file: one line, no traceback
+  if problem:
+    raise OutputDirError(f'{what}={export_dir}: cannot create this folder: {problem}; '
+                         f'choose another {what}')
+  if os.path.exists(export_dir):
+    if not os.path.isdir(export_dir):
+      raise OutputDirError(f'{export_dir} exists and is not a directory; choose another {what}')
+    if os.listdir(export_dir):
+      if not overwrite:
+        raise OutputDirError(f'{export_dir} is not empty; remove it or pass --overwrite')
+      if not os.path.exists(os.path.join(export_dir, 'saved_model.pb')):
+        raise OutputDirError(f'{export_dir} is not empty and is not a SavedModel; refusing to '
+                             f'overwrite it: choose another {what}')
+
+
 def _jsonable(settings: Dict[str, Any]) -> Dict[str, Any]:
   """The settings as they read back from JSON (tuples become lists), for comparison."""
   return json.loads(json.dumps(settings, sort_keys=True))

@@ -31,51 +31,14 @@ import tensorflow as tf
 
 from vid2depth_indoor import config as config_lib
 from vid2depth_indoor import export_lib
-from vid2depth_indoor import output_dirs
 from vid2depth_indoor.data import format as format_lib
+from vid2depth_indoor.tflite_options import (  # pylint: disable=unused-import
+    TFLiteExportError, check_options, check_pipeline_filter, settings_path)
 from vid2depth_indoor.tflite_runner import INPUT, QUANTIZATIONS, SIGNATURE
 
 IMAGE_EXTENSIONS = ('.png', '.jpg', '.jpeg', '.bmp', '.ppm', '.tif', '.tiff')
 DEFAULT_REPRESENTATIVE_FRAMES = 100
 LogFn = Callable[[str], None]
-
-
-class TFLiteExportError(ValueError):
-  """A .tflite that cannot be written with these options (the message says why)."""
-
-
-def settings_path(tflite_path: str) -> str:
-  """`<file>.json`: the settings that made a .tflite."""
-  return tflite_path + '.json'
-
-
-def check_options(tflite_path: str, quantization: str, representative_data: str = '',
-                  precision: Optional[str] = None, overwrite: bool = False) -> None:
-  """The refusals, before any work (each a one-line TFLiteExportError)."""
-  if not tflite_path:
-    raise TFLiteExportError('no --tflite_path given')
-  if quantization not in QUANTIZATIONS:
-    raise TFLiteExportError(f'--tflite_quantization={quantization} is not one of '
-                            f'{", ".join(QUANTIZATIONS)}')
-  if precision == 'bfloat16':
-    raise TFLiteExportError('--precision=bfloat16 cannot go into a .tflite (TensorFlow Lite has '
-                            'no bfloat16 kernels): use --tflite_quantization=float16 for a '
-                            'smaller, faster float model')
-  if quantization == 'int8' and not representative_data:
-    raise TFLiteExportError('--tflite_quantization=int8 needs --representative_data (a folder of '
-                            'images or a gen_data test.txt) to calibrate the activations')
-  if representative_data and not os.path.exists(representative_data):
-    raise TFLiteExportError(f'--representative_data={representative_data}: no such file or '
-                            'folder')
-  if os.path.isdir(tflite_path):
-    raise TFLiteExportError(f'--tflite_path={tflite_path} is a directory; give a file name '
-                            '(e.g. depth.tflite)')
-  try:
-    output_dirs.check_output_file(tflite_path, '--tflite_path')  # e.g. under a file
-  except output_dirs.OutputDirError as e:
-    raise TFLiteExportError(str(e)) from None
-  if os.path.exists(tflite_path) and not overwrite:
-    raise TFLiteExportError(f'{tflite_path} exists; remove it or pass --overwrite')
 
 
 def representative_frames(source: str, width: int, height: int,
@@ -125,7 +88,8 @@ def convert(depth_fn: Callable[[tf.Tensor], dict], height: int, width: int, quan
     track: objects depth_fn's graph captures (loaded SavedModels), saved with it.
   """
 
-  @tf.function(input_signature=[tf.TensorSpec([1, height, width, 3], tf.uint8, name=INPUT)])
+  @tf.function(input_signature=[tf.TensorSpec([1, height, width, 3], tf.uint8, name=INPUT)],
+               autograph=False)
   def depth(image):
     disparity = depth_fn(image)['disparity']
     if quantization == 'int8':
@@ -231,17 +195,6 @@ def export_model(model, experiment: config_lib.ExperimentConfig,
                   batch_norm=export.batch_norm, fold_batch_norm=export.fold_batch_norm,
                   config=json.loads(experiment.to_json()), **calibration)
   return write_tflite(content, tflite_path, settings, overwrite=overwrite)
-
-
-def check_pipeline_filter(ensemble: config_lib.EnsembleConfig) -> None:
-  """Refuses filter 'median' (one line: why, and what to use instead)."""
-  if ensemble.filter == 'median':
-    raise TFLiteExportError(
-        '--filter=median cannot go into a .tflite: the median is the project\'s native op '
-        'MedianFilter2D, which TensorFlow Lite lacks (and a stock-op median would sort '
-        f'{ensemble.filter_size ** 2} values per pixel); use --filter=max or --filter=none, and '
-        'median-filter the disparity output on the host (scipy.ndimage.median_filter, '
-        'mode=\'reflect\') where you need it')
 
 
 def export_pipeline(members: Sequence, ensemble: config_lib.EnsembleConfig, tflite_path: str,

@@ -27,6 +27,7 @@ from vid2depth_indoor import app_flags
 from vid2depth_indoor import config as config_lib
 from vid2depth_indoor import cpu_path
 from vid2depth_indoor import startup
+from vid2depth_indoor.data import train_list
 
 FLAGS = flags.FLAGS
 
@@ -71,6 +72,10 @@ def main(argv):
   try:
     experiment = experiment_from_flags()
   except config_lib.ConfigError as e:
+    app_flags.fail(str(e))
+  try:  # A wrong --data_dir or image size before TensorFlow's start-up (seconds).
+    train_list.check_start(experiment.data)
+  except train_list.DataError as e:
     app_flags.fail(str(e))
   cpu_path.choose('train', experiment.data.img_height * experiment.data.img_width)
   startup.import_tensorflow()  # Without Keras' optional scipy and matplotlib.

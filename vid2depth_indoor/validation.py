@@ -276,7 +276,7 @@ class Validator:
       log(f'note: {self.best_dir} holds no checkpoint; the best so far starts afresh')
       self.best = None
     self._predict_batch = tf.function(
-        self._depth_of_batch,
+        self._depth_of_batch, autograph=False,
         input_signature=[tf.TensorSpec([BATCH_SIZE, *self._shape, 3], tf.uint8)])
     with_depth = validation_set.frames_with_depth
     log(f'validating on {len(frames)} of the {with_depth} frames with depth in '

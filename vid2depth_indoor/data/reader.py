@@ -20,47 +20,23 @@ bad_strips() re-runs that decode check: the training loop uses it to name the fi
 becomes undecodable during training.
 """
 
-import os
 import re
 import time
 from typing import Callable, List, Optional, Sequence, Tuple
 
 import numpy as np
-from PIL import Image
 import tensorflow as tf
 
 from vid2depth_indoor.config import NUM_SCALES, DataConfig
 from vid2depth_indoor.data import augment
 from vid2depth_indoor.data import format as data_format
+from vid2depth_indoor.data.train_list import (  # pylint: disable=unused-import
+    DataError, check_snippet, list_path, read_entries, steps_per_epoch)
 from vid2depth_indoor.geometry.intrinsics import intrinsics_pyramid, invert_intrinsics
 
-
-class DataError(ValueError):
-  """The training data cannot be read as configured (the message names the file and the fix)."""
-
-
-def _list_path(config: DataConfig) -> str:
-  return os.path.join(config.data_dir, data_format.TRAIN_LIST_NAME)
-
-
-def _read_entries(config: DataConfig) -> List[Tuple[str, str]]:
-  path = _list_path(config)
-  if not config.data_dir:
-    raise DataError('DataConfig.data_dir is empty; pass the gen_data output folder '
-                    '(--data_dir)')
-  try:
-    entries = data_format.read_split_list(path)
-  except data_format.FormatError as e:
-    raise DataError(str(e)) from None
-  if not entries:
-    raise DataError(f'{path}: no snippets listed; rerun gen_data (its log says why none were '
-                    'written)')
-  return entries
-
-
-def steps_per_epoch(config: DataConfig) -> int:
-  """Lines of train.txt // batch size (vid2depth's steps_per_epoch)."""
-  return len(_read_entries(config)) // config.batch_size
+# The map functions are plain TensorFlow (no Python control flow on tensors), so autograph's
+# source conversion would only add start-up time: about 2.5 s per training pipeline, measured.
+plain = tf.autograph.experimental.do_not_convert
 
 
 def load_examples(config: DataConfig, log: Optional[Callable[[str], None]] = None
@@ -78,27 +54,11 @@ def load_examples(config: DataConfig, log: Optional[Callable[[str], None]] = Non
     DataError: missing or empty train.txt, a missing or malformed file, a strip whose size
       is not (img_height, seq_length * img_width), or one that does not decode.
   """
-  entries = _read_entries(config)
-  want = (config.seq_length * config.img_width, config.img_height)
   paths, cams = [], []
-  for folder, frame_id in entries:
-    jpg, cam = data_format.snippet_paths(config.data_dir, folder, frame_id)
-    try:
-      with Image.open(jpg) as im:
-        size = im.size
-    except OSError as e:
-      raise DataError(f'{jpg}: cannot read this snippet ({e}); rerun gen_data') from None
-    if size != want:
-      raise DataError(
-          f'{jpg}: strip is {size[0]}x{size[1]} but the config expects {want[0]}x{want[1]} '
-          f'(seq_length={config.seq_length} x img_width={config.img_width}, '
-          f'img_height={config.img_height}); pass matching --img_height/--img_width/'
-          '--seq_length or regenerate the data with gen_data')
-    try:  # Checked here, where it is read: a NaN K would silently mask every pixel.
-      cams.append(data_format.read_cam_file(cam, config.img_width, config.img_height))
-    except data_format.FormatError as e:
-      raise DataError(f'{jpg}: cannot read this snippet ({e}); rerun gen_data') from None
+  for folder, frame_id in read_entries(config):
+    jpg, cam = check_snippet(config, folder, frame_id)
     paths.append(jpg)
+    cams.append(cam)
   _check_strips_decode(paths, config, log)
   return paths, np.stack(cams).astype(np.float32)
 
@@ -125,7 +85,7 @@ def undecodable_strips(paths: Sequence[str], height: int, strip_width: int
     return []
   ds = tf.data.Dataset.from_tensor_slices(tf.constant(list(paths))).enumerate()
   # A pixel of each, not its shape: the static shape would let the decode be optimised away.
-  ds = ds.map(lambda i, p: (i, _decode_strip(p, height, strip_width)[0, 0, 0]),
+  ds = ds.map(plain(lambda i, p: (i, _decode_strip(p, height, strip_width)[0, 0, 0])),
               num_parallel_calls=tf.data.AUTOTUNE, deterministic=False)
   decoded = set()
   for indices, _ in ds.ignore_errors().batch(256).as_numpy_iterator():
@@ -166,7 +126,7 @@ def bad_strips(config: DataConfig) -> List[Tuple[str, str]]:
     DataError: train.txt itself is missing or empty.
   """
   paths = [data_format.snippet_paths(config.data_dir, folder, frame_id)[0]
-           for folder, frame_id in _read_entries(config)]
+           for folder, frame_id in read_entries(config)]
   return undecodable_strips(paths, config.img_height, config.seq_length * config.img_width)
 
 
@@ -184,7 +144,7 @@ def _check_strips_decode(paths: Sequence[str], config: DataConfig,
   bad = undecodable_strips(paths, config.img_height, config.seq_length * config.img_width)
   if bad:
     raise DataError(describe_bad_strips(bad) + '; rerun gen_data to rewrite it, or delete its '
-                    f'line from {_list_path(config)}')
+                    f'line from {list_path(config)}')
   if log is not None:
     log(f'all {len(paths)} training strips decode ({time.perf_counter() - start:.1f} s)')
 
@@ -210,7 +170,7 @@ def make_dataset(config: DataConfig, num_scales: int = NUM_SCALES,
   paths, cams = load_examples(config, log)
   count = len(paths)
   if training and count < config.batch_size:
-    raise DataError(f'{_list_path(config)}: {count} snippets, fewer than batch_size='
+    raise DataError(f'{list_path(config)}: {count} snippets, fewer than batch_size='
                     f'{config.batch_size}; generate more (lower --sample_every) or lower '
                     '--batch_size')
   height, width, seq = config.img_height, config.img_width, config.seq_length
@@ -219,7 +179,7 @@ def make_dataset(config: DataConfig, num_scales: int = NUM_SCALES,
   if training:
     # Reshuffle the file pairs every epoch (the original's seeded filename queues), forever.
     ds = ds.shuffle(count, seed=config.seed, reshuffle_each_iteration=True).repeat()
-  ds = ds.map(lambda p, k: _decode(p, k, height, seq * width), num_parallel_calls=parallel,
+  ds = ds.map(plain(lambda p, k: _decode(p, k, height, seq * width)), num_parallel_calls=parallel,
               deterministic=True)
   if training:
     # The original's shuffle_batch buffer (min_after_dequeue 2000). Capped at one epoch of
@@ -242,7 +202,7 @@ def make_dataset(config: DataConfig, num_scales: int = NUM_SCALES,
       stack, intrinsics = augment.flip_stack(stack, intrinsics)
     return tf.ensure_shape(stack, [height, width, 3 * seq]), intrinsics
 
-  ds = ds.enumerate().map(lambda i, item: prepare(i, *item), num_parallel_calls=parallel,
+  ds = ds.enumerate().map(plain(lambda i, item: prepare(i, *item)), num_parallel_calls=parallel,
                           deterministic=True)
   ds = ds.batch(config.batch_size, drop_remainder=training)
 
@@ -250,4 +210,4 @@ def make_dataset(config: DataConfig, num_scales: int = NUM_SCALES,
     mats = intrinsics_pyramid(intrinsics, num_scales)
     return {'image_stack': stack, 'intrinsics': mats, 'intrinsics_inv': invert_intrinsics(mats)}
 
-  return ds.map(pyramid, num_parallel_calls=parallel).prefetch(tf.data.AUTOTUNE)
+  return ds.map(plain(pyramid), num_parallel_calls=parallel).prefetch(tf.data.AUTOTUNE)
