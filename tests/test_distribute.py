@@ -21,6 +21,7 @@ from tests.conftest import REPO_ROOT
 from vid2depth_indoor import checkpoints
 from vid2depth_indoor import config as config_lib
 from vid2depth_indoor import distribute
+from vid2depth_indoor import model as model_lib
 from vid2depth_indoor import train_lib
 
 ENV = dict(os.environ, TF_CPP_MIN_LOG_LEVEL='2')
@@ -173,19 +174,27 @@ def test_mirrored_training_validates_and_its_checkpoint_resumes_on_one_device(
   # matplotlib was hidden while TensorFlow loaded (startup.py) and draws the curve afterwards.
   assert (run_dir / 'learning_curve.png').read_bytes()[:4] == b'\x89PNG'
   assert ' I1' not in output and '\nI1' not in output  # TensorFlow's INFO lines stay quiet.
-  # The checkpoint is an ordinary one: a single-device run resumes it and export's loader
-  # reads it.
-  logs = []
+  # The checkpoint is an ordinary one. Single-device code restores all of it for a resume: the
+  # step, the weights, Adam's moments and its step count, tensor for tensor (a restored run then
+  # goes on as test_train.py's resume tests show, without a second train-step trace here).
+  path = tf.train.latest_checkpoint(str(run_dir))
   experiment = config_lib.load_config(str(run_dir))
-  experiment = config_lib.replace(experiment, train=config_lib.replace(
-      experiment.train, distribution_strategy='default', cpu_replicas=0, train_steps=3,
-      val_list=''))
-  result = train_lib.train(experiment, log=logs.append)
-  assert (result.start_step, result.final_step) == (2, 3)
-  assert any(line.startswith('resuming from') and line.endswith('model-2 at step 2')
-             for line in logs)
+  model = train_lib.build_model(experiment)
+  optimizer = model_lib.make_optimizer(experiment.train)
+  optimizer.build(model.trainable_variables)
+  step = tf.Variable(0, dtype=tf.int64)
+  checkpoint = train_lib.make_checkpoint(model, optimizer, step)
+  train_lib.restore_for_resume(checkpoint, model, path, log=pytest.fail)  # No note: all there.
+  assert int(step.numpy()) == 2 and int(optimizer.iterations.numpy()) == 2
+  stored = tf.train.load_checkpoint(path)
+  again = tf.train.load_checkpoint(checkpoint.write(str(tmp_path / 'again')))
+  keys = [k for k in stored.get_variable_to_shape_map() if k.endswith('VARIABLE_VALUE')]
+  assert sum(k.startswith('optimizer/') for k in keys) >= 2 * len(model.trainable_variables)
+  for key in keys:
+    np.testing.assert_array_equal(again.get_tensor(key), stored.get_tensor(key), err_msg=key)
+  # Export's loader reads it.
   model, _, path = checkpoints.load_trained_model(str(run_dir))
-  assert path.endswith('model-3')
+  assert path.endswith('model-2')
   depth = model.predict_depth(tf.zeros([1, 32, 64, 3]))
   assert depth.shape == (1, 32, 64, 1) and np.isfinite(depth.numpy()).all()
 

@@ -87,6 +87,14 @@ def fail(message: str, code: int = 1) -> None:
   sys.exit(code)
 
 
+def exit_at_once(code: int = 0) -> None:
+  """Ends the program now, without the interpreter's shutdown (fail_at_once's reason, and
+  train_lib.DISTRIBUTED_ITERATORS'); everything that must survive has been written."""
+  sys.stdout.flush()
+  sys.stderr.flush()
+  os._exit(code)  # pylint: disable=protected-access
+
+
 def fail_at_once(message: str, code: int = 1) -> None:
   """fail(), but without the interpreter's shutdown: for programs that stop while TensorFlow's
   own threads (a tf.data prefetch, a summary writer) are still live, where tearing down the

@@ -92,7 +92,9 @@ def main(argv):
   except KeyboardInterrupt:  # train_lib saved (or had nothing to save) before re-raising.
     app_flags.fail_at_once('interrupted; rerun the same command to resume from the saved '
                            'checkpoint', 130)
-  print(f'final losses: ' + ' '.join(f'{k}={v:.4f}' for k, v in result.last_terms.items()))
+  print('final losses: ' + ' '.join(f'{k}={v:.4f}' for k, v in result.last_terms.items()))
+  if train_lib.DISTRIBUTED_ITERATORS:
+    app_flags.exit_at_once(0)
 
 
 def run():

@@ -41,6 +41,11 @@ from vid2depth_indoor.ops import icp
 # TensorFlow's Python (a summary write, a checkpoint save), the likely cause of the aborts
 # (SIGABRT) seen on the way out; between two steps nothing of TensorFlow's is half done.
 STOP_REQUESTED = threading.Event()
+DISTRIBUTED_ITERATORS = []
+"""The input iterators of distributed runs, kept alive to the end of the process: destroying one
+waited for tf.data's threads, idle, for 36-38 s in about half of the 2-step mirrored runs
+measured (2 logical CPU devices; never with one device, and with autotuning off as well).
+train.py ends such a process with app_flags.exit_at_once, so they are never destroyed."""
 
 LogFn = Callable[[str], None]
 
@@ -446,6 +451,7 @@ def train(experiment: config_lib.ExperimentConfig, log: LogFn = print,
     if distribute.is_distributed(strategy):
       batches: Iterator = iter(distribute.distributed_dataset(strategy, data_config,
                                                               training_dataset))
+      DISTRIBUTED_ITERATORS.append(batches)
     else:
       batches = iter(training_dataset(data_config))
   except (ValueError, OSError) as e:
