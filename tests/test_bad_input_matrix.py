@@ -582,11 +582,17 @@ def _no_tensorflow(root):
   return str(root)
 
 
+def _refused_before_tensorflow(case) -> bool:
+  """Whether the table lists the case as refused before TensorFlow (TF, a fifth item, marks
+  the others)."""
+  return len(case) < 5
+
+
 def _run(case, world):
   case_id, program, args = case[:3]
   argv = [_fill(a, world, case_id) for a in args]
-  before_tensorflow = len(case) < 5
-  env = dict(os.environ, PYTHONPATH=world['no_tensorflow'] if before_tensorflow else '',
+  env = dict(os.environ,
+             PYTHONPATH=world['no_tensorflow'] if _refused_before_tensorflow(case) else '',
              TF_CPP_MIN_LOG_LEVEL='2', CUDA_VISIBLE_DEVICES='')
   start = time.perf_counter()
   result = subprocess.run([sys.executable, str(REPO_ROOT / program), *argv], capture_output=True,
@@ -604,8 +610,8 @@ def results(request, world):
   cases = [case for case in CASES if case[0] in selected]
   workers = max(2, min(4, os.cpu_count() or 2))
   with concurrent.futures.ThreadPoolExecutor(workers) as pool:
-    # The TensorFlow cases (marked by a fifth item) first: they are the long ones.
-    order = sorted(cases, key=lambda c: len(c) < 5)
+    # The TensorFlow cases first: they are the long ones.
+    order = sorted(cases, key=_refused_before_tensorflow)
     futures = {case[0]: pool.submit(_run, case, world) for case in order}
     done = {case_id: future.result() for case_id, future in futures.items()}
   if os.environ.get('VID2DEPTH_MATRIX_TIMES'):
@@ -620,7 +626,7 @@ def test_bad_input_is_one_line(case, world, results):
   case_id, program, _, fragments = case[:4]
   assert NO_TENSORFLOW not in results[case_id].stderr, (case_id, results[case_id].stderr[-3000:])
   line = check_one_line_error(results[case_id], [_fill(f, world, case_id) for f in fragments])
-  if len(case) < 5:  # Refused before TensorFlow: no output was written at its output path (at
+  if _refused_before_tensorflow(case):  # No output was written at its output path (at
     # most the settings record of a run that stopped early, which the next run replaces).
     target = _fill('{out}', world, case_id)
     written = [os.path.join(d, n) for d, _, names in os.walk(target) for n in names

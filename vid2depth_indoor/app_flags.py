@@ -102,8 +102,7 @@ def fail_at_once(message: str, code: int = 1) -> None:
   Callers have already written everything that must survive (checkpoints, summaries)."""
   sys.stdout.flush()
   sys.stderr.write(f'error: {message}\n')
-  sys.stderr.flush()
-  os._exit(code)  # pylint: disable=protected-access
+  exit_at_once(code)
 
 
 def reject_extra_arguments(argv) -> None:
