@@ -51,6 +51,9 @@ def _parser() -> argparse.ArgumentParser:
   parser.add_argument('--anchor_dir', default=os.path.join(
       os.path.dirname(os.path.dirname(os.path.abspath(__file__))), '..', 'shared', 'anchors'))
   parser.add_argument('--sfm_steps', type=int, default=5)
+  parser.add_argument('--peak_size', type=int, default=4096,
+                      help='n of the n x n x n matmul whose best time is the peak (the tests '
+                           'shrink it; figures are quoted at 4096)')
   return parser
 
 
@@ -179,12 +182,12 @@ def main():
         f'{args.width}x{args.height}, batch {args.batch_size}, 3 frames, '
         f'icp_weight {args.icp_weight}, xla {args.xla}, conv_backward {args.conv_backward}')
   # The bfloat16 peak only when a bfloat16 row needs it (emulated on AVX2 CPUs: about 20 s).
-  peaks = {'float32': matmul_peak(tf.float32)}
+  peaks = {'float32': matmul_peak(tf.float32, args.peak_size)}
   peak_text = f'float32 {peaks["float32"] / 1e9:.0f} GFLOP/s'
   if 'mixed_bfloat16' in args.precisions.split(','):
-    peaks['mixed_bfloat16'] = matmul_peak(tf.bfloat16)
+    peaks['mixed_bfloat16'] = matmul_peak(tf.bfloat16, args.peak_size)
     peak_text += f', bfloat16 {peaks["mixed_bfloat16"] / 1e9:.0f} GFLOP/s'
-  print(f'measured matmul peak: {peak_text} (4096^3, best of 8)')
+  print(f'measured matmul peak: {peak_text} ({args.peak_size}^3, best of 8)')
   anchors = [run_anchor(args)] if args.compare_sfm else []
   rows, icp_ratios, grad_ratios = [], [], []
   for mode in args.modes.split(','):

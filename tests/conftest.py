@@ -11,6 +11,7 @@ import pathlib
 import shutil
 import sys
 import tempfile
+import time
 
 import pytest
 
@@ -175,23 +176,28 @@ def pytest_runtest_teardown(item, nextitem):
   machine). But a full collection costs 1-2 s once the suite's heap is large (800 s over 722
   tests), so it runs only after a test that grew this process by more than 64 MiB (building one
   model does) and where a module ends (its module-scoped fixtures are gone then).
-  VID2DEPTH_TEST_RSS=<file> appends '<rss MiB> <cleaned 0/1> <test id>' after each test.
+  VID2DEPTH_TEST_RSS=<file> appends '<rss MiB> <cleaned 0/1> <clear_session s> <gc s>
+  <test id>' after each test.
   """
   yield  # The test's own fixtures are torn down first.
   rss = _rss_mib()
   module_ends = nextitem is None or nextitem.module is not item.module
   cleaned = module_ends or rss - _rss_after_last_test[0] > _CLEANUP_GROWTH_MIB
+  tic = time.perf_counter()
   if cleaned and ('keras' in sys.modules or 'tensorflow' in sys.modules):
     import keras  # pylint: disable=import-outside-toplevel
     keras.backend.clear_session()
+  cleared = time.perf_counter()
   if cleaned:
     gc.collect()
     rss = _rss_mib()
+  collected = time.perf_counter()
   _rss_after_last_test[0] = rss
   log = os.environ.get('VID2DEPTH_TEST_RSS')
   if log:
     with open(log, 'a') as f:
-      f.write(f'{rss:.0f} {int(cleaned)} {item.nodeid}\n')
+      f.write(f'{rss:.0f} {int(cleaned)} {cleared - tic:.2f} {collected - cleared:.2f} '
+              f'{item.nodeid}\n')
 
 
 _file_seconds = {}

@@ -26,14 +26,17 @@ def test_anchor_and_icp_ratios_are_printed_from_one_run(tmp_path):
       'print(f"sfm step: min 1.5 s, median {2.0 * (n + 1):.1f} s")\n')
   proc = subprocess.run(
       [sys.executable, 'scripts/bench_train.py', '--height=32', '--width=64', '--batch_size=1',
-       '--steps=1', '--modes=paper', '--precisions=float32', '--icp_weight=0.1',
-       '--conv_backward=both', f'--compare_sfm={sys.executable}', f'--anchor_dir={anchor_dir}'],
+       '--steps=1', '--peak_size=512', '--modes=paper', '--precisions=float32',
+       '--icp_weight=0.1', '--conv_backward=both', f'--compare_sfm={sys.executable}',
+       f'--anchor_dir={anchor_dir}'],
       capture_output=True, text=True, timeout=600, cwd=REPO_ROOT,
       # Grappler on, as users run it (the rest of the suite turns it off: tests/conftest.py).
       env=dict(os.environ, TF_CPP_MIN_LOG_LEVEL='2', VID2DEPTH_GRAPH_OPTIMIZATION='on'))
   assert proc.returncode == 0, proc.stderr[-3000:]
   out = proc.stdout
   assert out.startswith('[bench_train] CPU: ')
+  assert re.search(r'^measured matmul peak: float32 [0-9]+ GFLOP/s \(512\^3, best of 8\)$', out,
+                   re.M), out
   rows = {m.group(1): float(m.group(2)) for m in re.finditer(
       r'^\| (paper|paper \+ 3D loss 0\.1|paper, native conv gradients) \| float32 \| '
       r'([0-9.]+) \|', out, re.M)}

@@ -1,14 +1,39 @@
-"""Tests of geometry.sampling: vid2depth's bilinear sampler and mask vs a numpy reference."""
+"""Tests of geometry.sampling: vid2depth's bilinear sampler and mask vs a numpy reference.
+
+Every test runs both samplers: the native BilinearSample op (CPU processes with the filters
+library) and the stock-op version (GPUs, no library); the last tests compare the two directly.
+"""
 
 import numpy as np
 import pytest
 import tensorflow as tf
 
+from tests.conftest import require_op_library
 from tests.geometry import numpy_reference
 from vid2depth_indoor import geometry
 from vid2depth_indoor.geometry import sampling
 
 H, W = 6, 8
+
+
+@pytest.fixture(autouse=True, params=['native', 'stock'])
+def sampler(request, monkeypatch):
+  if request.param == 'native':
+    require_op_library('filters')
+  monkeypatch.setattr(sampling, 'STOCK_OPS', request.param == 'stock')
+  return request.param
+
+
+def _op_types(fn, *specs):
+  return [op.type for op in tf.function(fn).get_concrete_function(*specs).graph.get_operations()]
+
+
+def test_the_chosen_sampler_runs(sampler):
+  spec = tf.TensorSpec([1, H, W], tf.float32)
+  types = _op_types(lambda img, x, y: sampling.bilinear_sample_xy(img, x, y),
+                    tf.TensorSpec([1, H, W, 3], tf.float32), spec, spec)
+  assert ('BilinearSample' in types) == (sampler == 'native'), types
+  assert ('GatherV2' in types) == (sampler == 'stock'), types
 
 
 def _coords(batch, seed):
@@ -95,3 +120,68 @@ def test_dynamic_batch():
     sampled, mask = fn(tf.ones([batch, H, W, 3]), tf.ones([batch, H, W, 2]))
     assert sampled.shape == (batch, H, W, 3) and mask.shape == (batch, H, W, 1)
     np.testing.assert_allclose(sampled.numpy(), 1.0)
+
+
+def _sample_and_gradients(image, x, y, rule, upstream, stock):
+  """(sampled, mask, d image, d x, d y) of sum(sampled * upstream), one sampler."""
+  previous = sampling.STOCK_OPS
+  sampling.STOCK_OPS = stock
+  try:
+    image, x, y = (tf.constant(v) for v in (image, x, y))
+    with tf.GradientTape() as tape:
+      tape.watch([image, x, y])
+      sampled, mask = sampling.bilinear_sample_xy(image, x, y, rule)
+      loss = tf.reduce_sum(sampled * upstream)
+    grads = tape.gradient(loss, [image, x, y])
+  finally:
+    sampling.STOCK_OPS = previous
+  return [t.numpy() for t in [sampled, mask] + grads]
+
+
+@pytest.mark.parametrize('rule', ['original', 'inclusive'])
+@pytest.mark.parametrize('dtype', [np.float32, np.float64])
+def test_native_equals_stock_values_and_gradients(rule, dtype, sampler):
+  """Coordinates inside, on every edge, outside, far outside, +-inf and NaN; 1 and 3 channels;
+  an image of one column and one row too."""
+  if sampler == 'stock':
+    pytest.skip('compares the two samplers once')
+  rng = np.random.default_rng(7)
+  for shape, channels in (((2, H, W), 3), ((1, H, W), 1), ((1, 1, W), 2), ((1, H, 1), 1)):
+    b, h, w = shape
+    image = rng.uniform(size=(b, h, w, channels)).astype(dtype)
+    x = rng.uniform(-2.0, w + 1.0, (b, 5, 7))
+    y = rng.uniform(-2.0, h + 1.0, (b, 5, 7))
+    x[:, 0, :7] = [0.0, w - 1.0, w - 1.0, -1e10, 1e10, np.inf, np.nan]
+    y[:, 0, :7] = [h - 1.0, 0.0, h - 1.0, 0.5, -np.inf, 0.5, 0.5]
+    x[:, 1, :4] = [-0.5, w - 1.5, w - 0.5, 3e9]
+    y[:, 1, :4] = [np.nan, 2.0 ** 31, -1.0, h - 1.0]
+    upstream = rng.normal(size=(b, 5, 7, channels)).astype(dtype)
+    native = _sample_and_gradients(image, x.astype(dtype), y.astype(dtype), rule, upstream,
+                                   False)
+    stock = _sample_and_gradients(image, x.astype(dtype), y.astype(dtype), rule, upstream, True)
+    tolerance = 1e-5 if dtype == np.float32 else 1e-12
+    for name, a, e in zip(('sampled', 'mask', 'd image', 'd x', 'd y'), native, stock):
+      assert a.shape == e.shape and a.dtype == e.dtype, name
+      np.testing.assert_allclose(a, e, rtol=tolerance, atol=tolerance, err_msg=name)
+
+
+def test_native_sampler_is_one_op_each_way_and_traces_a_smaller_warp(sampler):
+  if sampler == 'stock':
+    pytest.skip('counts the native graph once')
+  spec = tf.TensorSpec([2, H, W], tf.float32)
+  image_spec = tf.TensorSpec([2, H, W, 3], tf.float32)
+
+  def loss(image, x, y):
+    with tf.GradientTape() as tape:
+      tape.watch([image, x, y])
+      out = tf.reduce_sum(sampling.bilinear_sample_xy(image, x, y)[0])
+    return tape.gradient(out, [image, x, y])
+
+  native = _op_types(loss, image_spec, spec, spec)
+  assert native.count('BilinearSample') == 1 and native.count('BilinearSampleGrad') == 1
+  sampling.STOCK_OPS = True
+  try:
+    stock = _op_types(loss, image_spec, spec, spec)
+  finally:
+    sampling.STOCK_OPS = False
+  assert len(native) * 5 < len(stock), (len(native), len(stock))

@@ -3,6 +3,11 @@
 Coordinates are absolute pixels (pixel (0, 0) is the centre of the top-left pixel). vid2depth
 normalises them to [-1, 1] and immediately maps them back; that round trip only adds rounding,
 so it is left out here.
+
+On CPU-only processes the sampler is the native BilinearSample op of the `filters` library
+(ops/filters.py bilinear_sample: one op forward and one backward, where the stock-op version
+below takes about 100 graph ops per warp); on a GPU, for other dtypes, or without the library
+the stock-op version runs. The two agree to float rounding (tests/geometry/test_sampling.py).
 """
 
 from typing import Optional, Tuple
@@ -10,10 +15,21 @@ from typing import Optional, Tuple
 import tensorflow as tf
 
 from vid2depth_indoor.geometry import checks
+from vid2depth_indoor.ops import filters
 
 MASK_EDGE_RULES = ('original', 'inclusive')
+STOCK_OPS = False
+"""Set True (tests, comparisons) to run the stock-op sampler even where the native op would."""
 """'original': valid iff all four bilinear neighbours lie inside, so x = W-1 or y = H-1 exactly
 is invalid (vid2depth). 'inclusive': a coordinate exactly on the last column/row is valid too."""
+
+
+def native_sampler(dtype: tf.dtypes.DType) -> bool:
+  """Whether bilinear_sample_xy runs the native op for this dtype in this process (it then
+  needs no corner table)."""
+  return (not STOCK_OPS and dtype in filters.SAMPLE_DTYPES and filters.native_cpu_kernels(
+      'sampler', 'the native bilinear sampler',
+      'the warps run as stock TensorFlow ops (same values, a larger graph, a slower step)'))
 
 
 @tf.autograph.experimental.do_not_convert
@@ -87,7 +103,8 @@ def bilinear_sample_xy(image: tf.Tensor, x: tf.Tensor, y: tf.Tensor,
     x: float32 [B, h, w], column coordinates into `image`.
     y: float32 [B, h, w], row coordinates.
     mask_edge_rule: one of MASK_EDGE_RULES.
-    corners: optional corner_table(image), when the caller samples one image several times.
+    corners: optional corner_table(image), when the caller samples one image several times
+      (the native sampler reads the image itself and ignores it).
 
   Returns:
     sampled: float32 [B, h, w, C].
@@ -108,12 +125,14 @@ def bilinear_sample_xy(image: tf.Tensor, x: tf.Tensor, y: tf.Tensor,
   channels = image.shape[-1]
   if channels is None:
     raise ValueError(f'bilinear_sample: the channel count of image {image.shape} must be static')
-  if corners is None:
-    corners = corner_table(image)
-  else:
+  if corners is not None:
     corners = checks.check_float('corners', corners)
     checks.check_shapes('bilinear_sample', [('image', image, ('B', 'H', 'W', 'C')),
                                             ('corners', corners, ('B', 'H', 'W', 4 * channels))])
+  if native_sampler(image.dtype):
+    return filters.bilinear_sample(image, x, y, mask_edge_rule)
+  if corners is None:
+    corners = corner_table(image)
   dtype = image.dtype
   image_shape = tf.shape(image)
   batch_size, height, width = image_shape[0], image_shape[1], image_shape[2]

@@ -1,6 +1,6 @@
 """vid2depth's SSIM error (paper eq. 3-4): 3x3 average pooling, VALID, c1 = 0.01^2, c2 = 0.03^2."""
 
-from typing import Dict, Optional, Tuple
+from typing import Dict, Tuple
 
 import numpy as np
 import tensorflow as tf
@@ -11,33 +11,6 @@ from vid2depth_indoor.ops import filters
 SSIM_C1 = 0.01 ** 2
 SSIM_C2 = 0.03 ** 2
 MASK_POOLS = ('avg', 'min')
-
-
-_native_box: Optional[bool] = None  # Decided once per process (see _use_native_box).
-
-
-def _use_native_box() -> bool:
-  """The native box filter on CPU-only processes where the filters library loads.
-
-  On a GPU the depthwise convolution runs on the device (the native op is CPU-only). Where the
-  library is missing the depthwise convolution gives the same values to rounding, only slower
-  without oneDNN; one line says so.
-  """
-  global _native_box
-  if _native_box is None:
-    if tf.config.list_logical_devices('GPU'):
-      _native_box = False
-    else:
-      try:
-        filters.load_filters_library()
-        _native_box = True
-      except filters.OpLibraryError as e:
-        first_line = str(e).splitlines()[0] if str(e) else type(e).__name__
-        print(f'[ssim] the native box filter is not available ({first_line}); SSIM\'s 3x3 '
-              'window means run as a depthwise convolution (same values, slower without '
-              'oneDNN)', flush=True)
-        _native_box = False
-  return _native_box
 
 
 def _depthwise_box_filter3(x: tf.Tensor) -> tf.Tensor:
@@ -56,7 +29,9 @@ def _box_filter3(x: tf.Tensor) -> tf.Tensor:
   26 ms for Eigen's depthwise convolution without oneDNN, 2.6 against 2.9 with it); bfloat16 and
   GPUs take the depthwise convolution, which was about 3x cheaper than AvgPool and its gradient.
   """
-  if x.dtype in (tf.float32, tf.float64) and _use_native_box():
+  if x.dtype in (tf.float32, tf.float64) and filters.native_cpu_kernels(
+      'ssim', 'the native box filter', "SSIM's 3x3 window means run as a depthwise convolution "
+      '(same values, slower without oneDNN)'):
     return filters.box_filter3(x)
   return _depthwise_box_filter3(x)
 

@@ -47,7 +47,7 @@ computed for the default; only the identity errors are new (once per pair in pap
 all scales share the input-resolution frames).
 """
 
-from typing import Callable, Dict, List, NamedTuple, Sequence, Tuple
+from typing import Callable, Dict, List, NamedTuple, Optional, Sequence, Tuple
 
 import tensorflow as tf
 
@@ -292,7 +292,9 @@ def compute_losses(image_stack: tf.Tensor, disparities: Sequence[Sequence[tf.Ten
       frames[i, s] = images_at(s)[..., 3 * i:3 * (i + 1)]  # [B, h_s, w_s, 3]
     return frames[i, s]
 
-  def corners(i: int, s: int) -> tf.Tensor:
+  def corners(i: int, s: int) -> Optional[tf.Tensor]:
+    if sampling.native_sampler(image_stack.dtype):
+      return None  # The native sampler reads the frame itself.
     if (i, s) not in corner_tables:
       corner_tables[i, s] = sampling.corner_table(frame(i, s))  # [B, h_s, w_s, 12]
     return corner_tables[i, s]

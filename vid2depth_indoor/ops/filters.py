@@ -37,7 +37,7 @@ import tensorflow as tf
 from vid2depth_indoor.ops._loader import OpLibraryError, load_op_library
 
 __all__ = ['OpLibraryError', 'load_filters_library', 'median_filter', 'max_filter',
-           'reflect_indices', 'box_filter3']
+           'reflect_indices', 'box_filter3', 'bilinear_sample', 'native_cpu_kernels']
 
 MEDIAN_OP_NAME = 'MedianFilter2D'
 tf.no_gradient(MEDIAN_OP_NAME)
@@ -61,6 +61,37 @@ def load_filters_library():
     if _LIBRARY is None:
       _LIBRARY = load_op_library('filters')
     return _LIBRARY
+
+
+_native_unavailable: Optional[str] = None  # None: not decided yet; '': usable; else why not.
+_NO_GPU_KERNELS = 'the process has a GPU'
+_fallbacks_said = set()
+
+
+def native_cpu_kernels(user: str, kernel: str, instead: str) -> bool:
+  """Whether `user` should run this library's CPU kernels (box filter, bilinear sampler).
+
+  Yes on processes without a GPU where the library loads (decided once per process). On a GPU
+  the stock ops run on the device instead, silently (these kernels are CPU-only). Where the
+  library is missing or stale the stock ops give the same values to rounding, only slower; one
+  line per `user` says so: '[<user>] <kernel> is not available (<why>); <instead>'.
+  """
+  global _native_unavailable
+  if _native_unavailable is None:
+    if tf.config.list_logical_devices('GPU'):
+      _native_unavailable = _NO_GPU_KERNELS
+    else:
+      try:
+        load_filters_library()
+        _native_unavailable = ''
+      except OpLibraryError as e:
+        _native_unavailable = str(e).splitlines()[0] if str(e) else type(e).__name__
+  if not _native_unavailable:
+    return True
+  if _native_unavailable != _NO_GPU_KERNELS and user not in _fallbacks_said:
+    _fallbacks_said.add(user)
+    print(f'[{user}] {kernel} is not available ({_native_unavailable}); {instead}', flush=True)
+  return False
 
 
 def _check_size(size: int, name: str) -> int:
@@ -215,3 +246,43 @@ def box_filter3(x, name: Optional[str] = None) -> tf.Tensor:
         d is not None and d < 3 for d in x.shape[1:3])):
       raise ValueError(f'box_filter3: x must be [B, H, W, C] with H, W >= 3, got {x.shape}')
     return library.box_filter3x3(x)
+
+
+SAMPLE_OP_NAME = 'BilinearSample'
+SAMPLE_DTYPES = (tf.float32, tf.float64)
+
+
+@tf.RegisterGradient(SAMPLE_OP_NAME)
+def _bilinear_sample_grad(op: tf.Operation, grad_sampled: tf.Tensor, grad_mask: tf.Tensor):
+  """(d image, d x, d y); the mask has no gradient (as the stock version's stop_gradient)."""
+  del grad_mask
+  image, x, y = op.inputs
+  return load_filters_library().bilinear_sample_grad(
+      grad_sampled, image, x, y, mask_edge_rule=op.get_attr('mask_edge_rule'))
+
+
+def bilinear_sample(image, x, y, mask_edge_rule: str = 'original',
+                    name: Optional[str] = None):
+  """vid2depth's bilinear sampler with its mask as the native BilinearSample (one op each way).
+
+  The same values and gradients as geometry.sampling's stock-op version (that file states the
+  rule; filters_sample_op.cc restates it), to float rounding: the sums run in another order.
+  CPU only; float32 or float64.
+
+  Args:
+    image: [B, H, W, C].
+    x: [B, h, w] column coordinates, image's dtype.
+    y: [B, h, w] row coordinates.
+    mask_edge_rule: 'original' or 'inclusive' (geometry.sampling.MASK_EDGE_RULES).
+    name: optional name scope.
+
+  Returns:
+    (sampled [B, h, w, C], mask [B, h, w, 1]).
+
+  Raises:
+    OpLibraryError: the filters library is not built or is stale (see load_filters_library).
+  """
+  library = load_filters_library()
+  with tf.name_scope(name or 'bilinear_sample'):
+    sampled, mask = library.bilinear_sample(image, x, y, mask_edge_rule=mask_edge_rule)
+    return sampled, tf.stop_gradient(mask)
