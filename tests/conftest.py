@@ -5,6 +5,7 @@ Under CI=true a test that needs ../shared/data or a compiled op library FAILS wh
 comes from VID2DEPTH_SHARED_DATA (default: ../shared/data beside the repository).
 """
 
+import faulthandler
 import gc
 import os
 import pathlib
@@ -177,12 +178,20 @@ def pytest_runtest_teardown(item, nextitem):
   tests), so it runs only after a test that grew this process by more than 64 MiB (building one
   model does) and where a module ends (its module-scoped fixtures are gone then).
   VID2DEPTH_TEST_RSS=<file> appends '<rss MiB> <cleaned 0/1> <clear_session s> <gc s>
-  <test id>' after each test.
+  <test id>' after each test, and every thread's Python stack to <file>.stacks when a cleanup
+  takes over 10 s.
   """
   yield  # The test's own fixtures are torn down first.
   rss = _rss_mib()
   module_ends = nextitem is None or nextitem.module is not item.module
   cleaned = module_ends or rss - _rss_after_last_test[0] > _CLEANUP_GROWTH_MIB
+  log = os.environ.get('VID2DEPTH_TEST_RSS')
+  stacks = None
+  if log and cleaned:  # Where a cleanup that takes over 10 s waits: every thread's stack.
+    stacks = open(log + '.stacks', 'a')  # pylint: disable=consider-using-with
+    stacks.write(f'--- {item.nodeid}\n')
+    stacks.flush()
+    faulthandler.dump_traceback_later(10, file=stacks)
   tic = time.perf_counter()
   if cleaned and ('keras' in sys.modules or 'tensorflow' in sys.modules):
     import keras  # pylint: disable=import-outside-toplevel
@@ -192,8 +201,10 @@ def pytest_runtest_teardown(item, nextitem):
     gc.collect()
     rss = _rss_mib()
   collected = time.perf_counter()
+  if stacks:
+    faulthandler.cancel_dump_traceback_later()
+    stacks.close()
   _rss_after_last_test[0] = rss
-  log = os.environ.get('VID2DEPTH_TEST_RSS')
   if log:
     with open(log, 'a') as f:
       f.write(f'{rss:.0f} {int(cleaned)} {cleared - tic:.2f} {collected - cleared:.2f} '

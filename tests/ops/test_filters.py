@@ -315,7 +315,7 @@ def test_ssim_uses_the_native_box_filter_on_cpu():
   np.testing.assert_allclose(ssim.ssim_error_map(x, y).numpy(), depthwise, rtol=0, atol=1e-5)
 
 
-def test_ssim_without_the_library_says_so_once_and_uses_the_depthwise_convolution(tmp_path):
+def test_without_the_library_ssim_and_the_sampler_say_so_once_and_use_stock_ops(tmp_path):
   rng = np.random.default_rng(4)
   x, y = (rng.uniform(size=(2, 8, 10, 3)).astype(np.float32) for _ in range(2))
   np.save(tmp_path / 'x.npy', x)
@@ -333,6 +333,15 @@ def test_ssim_without_the_library_says_so_once_and_uses_the_depthwise_convolutio
       assert 'BoxFilter3x3' not in types and 'DepthwiseConv2dNative' in types, types
       out = ssim.ssim_error_map(x, y).numpy()
       np.testing.assert_allclose(out, np.load({str(tmp_path / 'native.npy')!r}), atol=1e-5)
+      # The sampler falls back to its stock ops too, and says so once.
+      from vid2depth_indoor.geometry import sampling
+      xs = tf.fill([2, 8, 10], 2.5)
+      for _ in range(2):
+        sampled, _ = sampling.bilinear_sample_xy(tf.constant(x), xs, xs)
+      # At (2.5, 2.5) every sample is the mean of pixels (2, 2), (2, 3), (3, 2) and (3, 3).
+      mean = 0.25 * (x[:, 2, 2] + x[:, 2, 3] + x[:, 3, 2] + x[:, 3, 3])
+      np.testing.assert_allclose(sampled.numpy(), np.broadcast_to(mean[:, None, None],
+                                                                  sampled.shape), rtol=1e-6)
       print('FALLBACK OK')
   ''')
   env = dict(os.environ, TF_CPP_MIN_LOG_LEVEL='2', PYTHONPATH=str(REPO_ROOT),
@@ -342,3 +351,5 @@ def test_ssim_without_the_library_says_so_once_and_uses_the_depthwise_convolutio
   assert 'FALLBACK OK' in result.stdout, result.stdout + result.stderr
   lines = [line for line in result.stdout.splitlines() if line.startswith('[ssim]')]
   assert len(lines) == 1 and 'depthwise convolution' in lines[0], result.stdout
+  lines = [line for line in result.stdout.splitlines() if line.startswith('[sampler]')]
+  assert len(lines) == 1 and 'stock TensorFlow ops' in lines[0], result.stdout

@@ -6,8 +6,8 @@ so it is left out here.
 
 On CPU-only processes the sampler is the native BilinearSample op of the `filters` library
 (ops/filters.py bilinear_sample: one op forward and one backward, where the stock-op version
-below takes about 100 graph ops per warp); on a GPU, for other dtypes, or without the library
-the stock-op version runs. The two agree to float rounding (tests/geometry/test_sampling.py).
+below takes about 100 graph ops per warp); on a GPU or without the library the stock-op
+version runs. The two agree to float rounding (tests/geometry/test_sampling.py).
 """
 
 from typing import Optional, Tuple
@@ -18,10 +18,11 @@ from vid2depth_indoor.geometry import checks
 from vid2depth_indoor.ops import filters
 
 MASK_EDGE_RULES = ('original', 'inclusive')
-STOCK_OPS = False
-"""Set True (tests, comparisons) to run the stock-op sampler even where the native op would."""
 """'original': valid iff all four bilinear neighbours lie inside, so x = W-1 or y = H-1 exactly
 is invalid (vid2depth). 'inclusive': a coordinate exactly on the last column/row is valid too."""
+
+STOCK_OPS = False
+"""Set True (tests, comparisons) to run the stock-op sampler even where the native op would."""
 
 
 def native_sampler(dtype: tf.dtypes.DType) -> bool:
