@@ -56,12 +56,13 @@ inline int32_t FloorToInt32(T v) {
 
 inline int32_t Clamp(int32_t v, int32_t lo, int32_t hi) { return std::min(std::max(v, lo), hi); }
 
-// Where one output pixel reads: four pixel offsets into its batch item's image, the weights'
-// dx and dy, whether x and y carry a gradient, and the mask.
+// Where one output pixel reads: four pixel offsets into its batch item's image and their
+// weights, dx and dy, whether x and y carry a gradient, and the mask.
 template <typename T>
 struct Corners {
   int64_t i00, i01, i10, i11;
-  T dx, dy;
+  T w00, w01, w10, w11;
+  T dx, dy, one_minus_dx, one_minus_dy;
   bool x_free, y_free;
   bool valid;
 };
@@ -83,6 +84,12 @@ inline Corners<T> Locate(T x, T y, int32_t width, int32_t height, bool inclusive
   c.y_free = y0 >= 0;
   c.dx = c.x_free ? T(Clamp(x1, 0, max_x)) - x : T(1);
   c.dy = c.y_free ? T(Clamp(y1, 0, max_y)) - y : T(1);
+  c.one_minus_dx = T(1) - c.dx;
+  c.one_minus_dy = T(1) - c.dy;
+  c.w00 = c.dx * c.dy;
+  c.w01 = c.dx * c.one_minus_dy;
+  c.w10 = c.one_minus_dx * c.dy;
+  c.w11 = c.one_minus_dx * c.one_minus_dy;
   const int32_t x0c = Clamp(x0, 0, max_x), y0c = Clamp(y0, 0, max_y);
   const int32_t xn = std::min(x0c + 1, max_x), yn = std::min(y0c + 1, max_y);
   c.i00 = int64_t{y0c} * width + x0c;
@@ -158,9 +165,6 @@ class BilinearSampleOp : public OpKernel {
             const Corners<T> c = Locate(xs[p], ys[p], static_cast<int32_t>(width),
                                         static_cast<int32_t>(height), inclusive);
             valid[p] = c.valid ? T(1) : T(0);
-            const T one_minus_dx = T(1) - c.dx, one_minus_dy = T(1) - c.dy;
-            const T w00 = c.dx * c.dy, w01 = c.dx * one_minus_dy, w10 = one_minus_dx * c.dy,
-                    w11 = one_minus_dx * one_minus_dy;
             const T* base = img + b * height * width * channels;
             const T* p00 = base + c.i00 * channels;
             const T* p01 = base + c.i01 * channels;
@@ -168,7 +172,7 @@ class BilinearSampleOp : public OpKernel {
             const T* p11 = base + c.i11 * channels;
             T* o = out + p * channels;
             for (int64_t k = 0; k < channels; ++k) {
-              o[k] = ((w00 * p00[k] + w01 * p01[k]) + w10 * p10[k]) + w11 * p11[k];
+              o[k] = ((c.w00 * p00[k] + c.w01 * p01[k]) + c.w10 * p10[k]) + c.w11 * p11[k];
             }
           }
         });
@@ -230,9 +234,6 @@ class BilinearSampleGradOp : public OpKernel {
               const int64_t p = b * per_item + q;
               const Corners<T> c = Locate(xs[p], ys[p], static_cast<int32_t>(width),
                                           static_cast<int32_t>(height), inclusive);
-              const T one_minus_dx = T(1) - c.dx, one_minus_dy = T(1) - c.dy;
-              const T w00 = c.dx * c.dy, w01 = c.dx * one_minus_dy, w10 = one_minus_dx * c.dy,
-                      w11 = one_minus_dx * one_minus_dy;
               const T* p00 = base + c.i00 * channels;
               const T* p01 = base + c.i01 * channels;
               const T* p10 = base + c.i10 * channels;
@@ -249,13 +250,13 @@ class BilinearSampleGradOp : public OpKernel {
                 g01 += gk * p01[k];
                 g10 += gk * p10[k];
                 g11 += gk * p11[k];
-                d00[k] += w00 * gk;
-                d01[k] += w01 * gk;
-                d10[k] += w10 * gk;
-                d11[k] += w11 * gk;
+                d00[k] += c.w00 * gk;
+                d01[k] += c.w01 * gk;
+                d10[k] += c.w10 * gk;
+                d11[k] += c.w11 * gk;
               }
-              gx[p] = c.x_free ? -(c.dy * (g00 - g10) + one_minus_dy * (g01 - g11)) : T(0);
-              gy[p] = c.y_free ? -(c.dx * (g00 - g01) + one_minus_dx * (g10 - g11)) : T(0);
+              gx[p] = c.x_free ? -(c.dy * (g00 - g10) + c.one_minus_dy * (g01 - g11)) : T(0);
+              gy[p] = c.y_free ? -(c.dx * (g00 - g01) + c.one_minus_dx * (g10 - g11)) : T(0);
             }
           }
         });
