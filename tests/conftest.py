@@ -195,7 +195,9 @@ def pytest_runtest_teardown(item, nextitem):
   tic = time.perf_counter()
   if cleaned and ('keras' in sys.modules or 'tensorflow' in sys.modules):
     import keras  # pylint: disable=import-outside-toplevel
-    keras.backend.clear_session()
+    # Without its own gc.collect: the one below is the only full collection (a second one
+    # cost 0.4-1.7 s each, 44 s over the 92 cleanups of a fresh-clone suite run).
+    keras.backend.clear_session(free_memory=False)
   cleared = time.perf_counter()
   if cleaned:
     gc.collect()
