@@ -122,25 +122,21 @@ def test_dynamic_batch():
     np.testing.assert_allclose(sampled.numpy(), 1.0)
 
 
-def _sample_and_gradients(image, x, y, rule, upstream, stock):
+def _sample_and_gradients(image, x, y, rule, upstream, stock, monkeypatch):
   """(sampled, mask, d image, d x, d y) of sum(sampled * upstream), one sampler."""
-  previous = sampling.STOCK_OPS
-  sampling.STOCK_OPS = stock
-  try:
-    image, x, y = (tf.constant(v) for v in (image, x, y))
-    with tf.GradientTape() as tape:
-      tape.watch([image, x, y])
-      sampled, mask = sampling.bilinear_sample_xy(image, x, y, rule)
-      loss = tf.reduce_sum(sampled * upstream)
-    grads = tape.gradient(loss, [image, x, y])
-  finally:
-    sampling.STOCK_OPS = previous
+  monkeypatch.setattr(sampling, 'STOCK_OPS', stock)
+  image, x, y = (tf.constant(v) for v in (image, x, y))
+  with tf.GradientTape() as tape:
+    tape.watch([image, x, y])
+    sampled, mask = sampling.bilinear_sample_xy(image, x, y, rule)
+    loss = tf.reduce_sum(sampled * upstream)
+  grads = tape.gradient(loss, [image, x, y])
   return [t.numpy() for t in [sampled, mask] + grads]
 
 
 @pytest.mark.parametrize('rule', ['original', 'inclusive'])
 @pytest.mark.parametrize('dtype', [np.float32, np.float64])
-def test_native_equals_stock_values_and_gradients(rule, dtype, sampler):
+def test_native_equals_stock_values_and_gradients(rule, dtype, sampler, monkeypatch):
   """Coordinates inside, on every edge, outside, far outside, +-inf and NaN; 1 and 3 channels;
   an image of one column and one row too."""
   if sampler == 'stock':
@@ -156,16 +152,16 @@ def test_native_equals_stock_values_and_gradients(rule, dtype, sampler):
     x[:, 1, :4] = [-0.5, w - 1.5, w - 0.5, 3e9]
     y[:, 1, :4] = [np.nan, 2.0 ** 31, -1.0, h - 1.0]
     upstream = rng.normal(size=(b, 5, 7, channels)).astype(dtype)
-    native = _sample_and_gradients(image, x.astype(dtype), y.astype(dtype), rule, upstream,
-                                   False)
-    stock = _sample_and_gradients(image, x.astype(dtype), y.astype(dtype), rule, upstream, True)
+    native, stock = (_sample_and_gradients(image, x.astype(dtype), y.astype(dtype), rule,
+                                           upstream, use_stock, monkeypatch)
+                     for use_stock in (False, True))
     tolerance = 1e-5 if dtype == np.float32 else 1e-12
     for name, a, e in zip(('sampled', 'mask', 'd image', 'd x', 'd y'), native, stock):
       assert a.shape == e.shape and a.dtype == e.dtype, name
       np.testing.assert_allclose(a, e, rtol=tolerance, atol=tolerance, err_msg=name)
 
 
-def test_native_sampler_is_one_op_each_way_and_traces_a_smaller_warp(sampler):
+def test_native_sampler_is_one_op_each_way_and_traces_a_smaller_warp(sampler, monkeypatch):
   if sampler == 'stock':
     pytest.skip('counts the native graph once')
   spec = tf.TensorSpec([2, H, W], tf.float32)
@@ -179,9 +175,6 @@ def test_native_sampler_is_one_op_each_way_and_traces_a_smaller_warp(sampler):
 
   native = _op_types(loss, image_spec, spec, spec)
   assert native.count('BilinearSample') == 1 and native.count('BilinearSampleGrad') == 1
-  sampling.STOCK_OPS = True
-  try:
-    stock = _op_types(loss, image_spec, spec, spec)
-  finally:
-    sampling.STOCK_OPS = False
+  monkeypatch.setattr(sampling, 'STOCK_OPS', True)
+  stock = _op_types(loss, image_spec, spec, spec)
   assert len(native) * 5 < len(stock), (len(native), len(stock))
