@@ -13,6 +13,10 @@ and the share of this machine's matmul peak, measured in the same run.
                            # the timed plan (networks/conv_backward.py) in one run, and the ratio
       [--compare_sfm=/tmp/torchvenv/bin/python]   # SfMLearner-PyTorch before and after ours
 
+The variants of one loss mode and precision (the 3D loss on and off, TensorFlow's convolution
+gradients and the timed plan) are all traced first and then timed in turn, one step each per
+round, so that a drift in the machine's speed moves them alike and their ratios hold.
+
 --compare_sfm runs ../shared/anchors/sfm_train_step.py (unmodified, --anchor_dir) with that
 Python before and after our steps, with OMP_NUM_THREADS set to the thread count TensorFlow uses
 here, and prints our paper float32 median over the faster of the two anchor medians.
@@ -45,7 +49,7 @@ def _parser() -> argparse.ArgumentParser:
   parser.add_argument('--xla', action='store_true', help='compile the step with XLA')
   parser.add_argument('--conv_backward', default='auto', choices=('auto', 'native', 'both'),
                       help="convolution gradients: the timed plan (train.py's default), "
-                           "TensorFlow's own, or both one after the other with their ratio")
+                           "TensorFlow's own, or both, timed in turn, with their ratio")
   parser.add_argument('--compare_sfm', default='',
                       help='a Python with torch: time SfMLearner-PyTorch before and after ours')
   parser.add_argument('--anchor_dir', default=os.path.join(
@@ -148,7 +152,8 @@ def run_anchor(args) -> float:
   return float(found.group(2))
 
 
-def time_step(mode, precision, args, icp_weight=0.0):
+def prepare_step(mode, precision, args, icp_weight=0.0):
+  """Builds and traces one train step; returns its row (no timed steps yet) and the step."""
   experiment = config_lib.ExperimentConfig(
       data=config_lib.DataConfig(img_height=args.height, img_width=args.width,
                                  batch_size=args.batch_size, seq_length=3),
@@ -165,14 +170,23 @@ def time_step(mode, precision, args, icp_weight=0.0):
   step(batch)[0]['total'].numpy()
   first = time.perf_counter() - t0
   flops = graph_flops(step.get_concrete_function(batch))
-  times = []
-  for _ in range(args.steps):
-    t0 = time.perf_counter()
-    step(batch)[0]['total'].numpy()
-    times.append(time.perf_counter() - t0)
   label = mode if icp_weight == 0 else f'{mode} + 3D loss {icp_weight:g}'
-  return {'mode': label, 'precision': precision, 'first': first,
-          'median': float(np.median(times)), 'min': float(np.min(times)), 'flops': flops}
+  return {'mode': label, 'precision': precision, 'first': first, 'flops': flops,
+          'times': []}, lambda: step(batch)[0]['total'].numpy()
+
+
+def time_alternately(prepared, steps):
+  """Times the prepared steps in turn, one step each per round, `steps` rounds: a machine
+  whose speed drifts (seen here: 1.8x within minutes) moves every row alike, so their ratios
+  hold. Fills each row's median and min."""
+  for _ in range(steps):
+    for row, run in prepared:
+      t0 = time.perf_counter()
+      run()
+      row['times'].append(time.perf_counter() - t0)
+  for row, _ in prepared:
+    row['median'] = float(np.median(row['times']))
+    row['min'] = float(np.min(row['times']))
 
 
 def main():
@@ -192,22 +206,28 @@ def main():
   rows, icp_ratios, grad_ratios = [], [], []
   for mode in args.modes.split(','):
     for precision in args.precisions.split(','):
-      if args.conv_backward == 'both':  # TensorFlow's own gradients first, as a baseline row.
+      # Every variant of this mode and precision is traced first (the convolution gradients
+      # are chosen at trace time), then all are timed in turn (time_alternately).
+      prepared = []
+      if args.conv_backward == 'both':  # TensorFlow's own gradients, as a baseline row.
         conv_backward.set_mode('native')
-        native = dict(time_step(mode, precision, args), mode=f'{mode}, native conv gradients')
-        rows.append(native)
-        print(f'  {mode:9s} {precision:15s} native conv gradients done', flush=True)
+        native, run = prepare_step(mode, precision, args)
+        native['mode'] = f'{mode}, native conv gradients'
+        prepared.append((native, run))
       conv_backward.set_mode('native' if args.conv_backward == 'native' else 'auto')
-      r = time_step(mode, precision, args)
+      r, run = prepare_step(mode, precision, args)
+      prepared.append((r, run))
+      if args.icp_weight > 0:  # The same step with the 3D loss.
+        with_icp, run = prepare_step(mode, precision, args, args.icp_weight)
+        prepared.append((with_icp, run))
+      time_alternately(prepared, args.steps)
+      rows.extend(row for row, _ in prepared)
       if args.conv_backward == 'both':
         grad_ratios.append((mode, precision, r['median'], native['median']))
-      rows.append(r)
-      print(f'  {mode:9s} {precision:15s} done ({args.steps} timed steps)', flush=True)
-      if args.icp_weight > 0:  # The same step with the 3D loss, right after it.
-        with_icp = time_step(mode, precision, args, args.icp_weight)
-        rows.append(with_icp)
+      if args.icp_weight > 0:
         icp_ratios.append((mode, precision, with_icp['median'], r['median']))
-        print(f'  {mode:9s} {precision:15s} + 3D loss done', flush=True)
+      print(f'  {mode:9s} {precision:15s} done ({len(prepared)} variants, {args.steps} timed '
+            f'steps each, in turn)', flush=True)
   if args.compare_sfm:
     anchors.append(run_anchor(args))
   peak_rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0

@@ -60,3 +60,19 @@ def test_anchor_and_icp_ratios_are_printed_from_one_run(tmp_path):
   assert anchor, out
   assert abs(float(anchor.group(1)) - rows['paper'] / 2.0) < 0.01
   assert counter.read_text().split() == [str(len(os.sched_getaffinity(0)))] * 2
+
+
+def test_variants_are_timed_in_turn_so_a_drift_moves_them_alike():
+  import importlib.util  # pylint: disable=g-import-not-at-top
+  spec = importlib.util.spec_from_file_location('bench_train',
+                                                os.path.join(REPO_ROOT, 'scripts',
+                                                             'bench_train.py'))
+  bench = importlib.util.module_from_spec(spec)
+  spec.loader.exec_module(bench)
+  order = []
+  prepared = [({'times': []}, lambda name=name: order.append(name)) for name in 'abc']
+  bench.time_alternately(prepared, 3)
+  assert order == ['a', 'b', 'c'] * 3
+  for row, _ in prepared:
+    assert len(row['times']) == 3
+    assert row['min'] <= row['median'] == sorted(row['times'])[1]
