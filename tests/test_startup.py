@@ -93,3 +93,64 @@ def test_a_hidden_package_raises_module_not_found_only_while_hidden():
   with pytest.raises(ModuleNotFoundError, match='hidden while TensorFlow loads'):
     finder.find_spec('nosuchpackage_xyz.sub')
   assert finder.find_spec('numpy') is None
+
+
+# Lines as TensorFlow 2.22 printed them on the AVX-512 BF16 EPYC (2026-12-21).
+_NOTICES = [
+    'WARNING: All log messages before absl::InitializeLog() is called are written to STDERR',
+    'I0000 00:00:1797859508.995850    7497 port.cc:153] oneDNN custom operations are on. You may '
+    'see slightly different numerical results due to floating-point round-off errors from '
+    'different computation orders. To turn them off, set the environment variable '
+    '`TF_ENABLE_ONEDNN_OPTS=0`.',
+    'I0000 00:00:1797859509.334549    7497 cpu_feature_guard.cc:227] This TensorFlow binary is '
+    'optimized to use available CPU instructions in performance-critical operations.',
+    'To enable the following instructions: AVX2 AVX512F AVX512_VNNI AVX512_BF16 AVX_VNNI FMA, in '
+    'other operations, rebuild TensorFlow with the appropriate compiler flags.',
+]
+
+
+def test_only_tensorflows_load_notices_are_recognised():
+  from vid2depth_indoor import startup  # pylint: disable=import-outside-toplevel
+  assert all(startup.tensorflow_notice(line) for line in _NOTICES)
+  for kept in ['W0000 00:00:1797859508.995850    7497 port.cc:153] oneDNN custom operations are '
+               'on', 'E0000 00:00:17.1 12 cpu_feature_guard.cc:227] This TensorFlow binary is '
+               'optimized', 'I0000 00:00:17.1 12 cuda_dnn.cc:8] Loaded cuDNN version 9',
+               'error: --data_dir=/x: not a folder',
+               'WARNING: All log messages before absl::InitializeLog() is called are written',
+               '  I0000 00:00:17.1 12 port.cc:153] oneDNN custom operations are on', '']:
+    assert not startup.tensorflow_notice(kept), kept
+
+
+def test_import_drops_the_notices_and_passes_every_other_stderr_line_on():
+  # oneDNN forced on prints its notice on every x86 CPU; a module imported with TensorFlow
+  # writes to stderr through Python and through the file descriptor, before and after.
+  code = textwrap.dedent('''
+      import os, sys
+      print('before', file=sys.stderr, flush=True)
+      sys.path.insert(0, sys.argv[1])
+      from vid2depth_indoor import startup
+      class Noisy:
+        said = False
+        def find_spec(self, name, path=None, target=None):
+          if name == 'keras' and not self.said:
+            self.said = True
+            print('python line during the import', file=sys.stderr, flush=True)
+            os.write(2, b'fd line during the import\\n')
+          return None
+      sys.meta_path.insert(0, Noisy())
+      tf = startup.import_tensorflow()
+      print('after', file=sys.stderr, flush=True)
+      print('ok=' + tf.__version__)
+  ''')
+  env = {k: v for k, v in os.environ.items() if k != 'TF_CPP_MIN_LOG_LEVEL'}
+  env['TF_ENABLE_ONEDNN_OPTS'] = '1'
+  proc = subprocess.run([sys.executable, '-c', code, REPO_ROOT], capture_output=True, text=True,
+                        timeout=300, cwd=REPO_ROOT, env=env)
+  assert proc.returncode == 0, proc.stderr[-3000:]
+  assert proc.stdout.startswith('ok=')
+  assert proc.stderr.splitlines() == ['before', 'python line during the import',
+                                      'fd line during the import', 'after'], proc.stderr
+  # Without the filter the same process prints the notices (so the test above can fail).
+  raw = subprocess.run([sys.executable, '-c', 'import tensorflow'], capture_output=True,
+                       text=True, timeout=300, cwd=REPO_ROOT, env=env)
+  assert any('oneDNN custom operations are on' in line for line in raw.stderr.splitlines())

@@ -13,6 +13,16 @@ matplotlib when it draws). A package already imported before the call is left al
 call it right after `cpu_path.choose()`; library users who import TensorFlow themselves are not
 affected.
 
+TensorFlow's C++ libraries print notices to the process's stderr while they load, before any
+logging set-up can filter them (TF_CPP_MIN_LOG_LEVEL does not hide the first two): absl's
+"All log messages before absl::InitializeLog() ..." warning, "oneDNN custom operations are on"
+(twice, wherever oneDNN is on: TensorFlow's default on AVX-512 VNNI/BF16 and AMX CPUs, and the
+start-up line's choice at 320x192 on AVX2 ones) and cpu_feature_guard's "This TensorFlow binary
+is optimized ..." with its "To enable ..." line. They broke the programs' one-line errors on
+those CPUs, and the start-up line already says what oneDNN does. `import_tensorflow()` reads the
+stderr of the import (file descriptor 2, through a temporary file) and passes on every other
+line (`tensorflow_notice`).
+
 It also applies VID2DEPTH_GRAPH_OPTIMIZATION (`configure_graph_optimization`): 'off' turns
 TensorFlow's graph optimiser (Grappler) off for this process. That only pays for short-lived
 graphs, which is what the test suite runs: a train step at 64x32 then took 3.6 s instead of
@@ -22,16 +32,55 @@ wants it on, the default.
 
 from __future__ import annotations
 
+import contextlib
 import importlib.abc
 import os
+import re
 import sys
-from typing import Mapping, Sequence
+import tempfile
+from typing import Iterator, Mapping, Sequence
 
 GRAPH_OPTIMIZATION_ENV = 'VID2DEPTH_GRAPH_OPTIMIZATION'
 GRAPH_OPTIMIZATION_CHOICES = ('on', 'off')
 
 # Top-level packages that Keras imports only for features these programs do not use.
 HIDDEN = ('scipy', 'matplotlib')
+
+# The lines TensorFlow's libraries print while they load that say nothing the start-up line
+# does not (see the module docstring); every other line of the import's stderr is passed on.
+_NOTICE = re.compile(
+    r'^(WARNING: All log messages before absl::InitializeLog\(\) is called are written to STDERR'
+    r'|I\d{4} [0-9:.]+ +\d+ (port|cpu_feature_guard)\.cc:\d+\] '
+    r'(oneDNN custom operations are on|This TensorFlow binary is optimized)'
+    r'|To enable the following instructions: .* rebuild TensorFlow with the appropriate '
+    r'compiler flags\.)')
+
+
+def tensorflow_notice(line: str) -> bool:
+  """True for a line of TensorFlow's load-time notices that import_tensorflow() drops."""
+  return bool(_NOTICE.match(line))
+
+
+@contextlib.contextmanager
+def _stderr_without_notices() -> Iterator[None]:
+  """Sends file descriptor 2 to a temporary file meanwhile; then writes back all but notices."""
+  sys.stderr.flush()
+  saved = os.dup(2)
+  with tempfile.TemporaryFile() as captured:
+    os.dup2(captured.fileno(), 2)
+    try:
+      yield
+    finally:
+      sys.stderr.flush()
+      os.dup2(saved, 2)
+      os.close(saved)
+      captured.seek(0)
+      text = captured.read().decode('utf-8', errors='replace')
+      kept = [line for line in text.splitlines(keepends=True)
+              if not tensorflow_notice(line.rstrip('\n'))]
+      if kept:
+        sys.stderr.write(''.join(kept))
+        sys.stderr.flush()
 
 
 class _Hide(importlib.abc.MetaPathFinder):
@@ -57,8 +106,9 @@ def import_tensorflow(hidden: Sequence[str] = HIDDEN):
   finder = _Hide([name for name in hidden if name not in sys.modules])
   sys.meta_path.insert(0, finder)
   try:
-    import tensorflow  # pylint: disable=import-outside-toplevel
-    import keras  # pylint: disable=import-outside-toplevel,unused-import
+    with _stderr_without_notices():
+      import tensorflow  # pylint: disable=import-outside-toplevel
+      import keras  # pylint: disable=import-outside-toplevel,unused-import
   finally:
     sys.meta_path.remove(finder)
   configure_graph_optimization(tensorflow)
