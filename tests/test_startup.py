@@ -1,5 +1,6 @@
 """startup.import_tensorflow: TensorFlow and Keras load without scipy and matplotlib, which stay
-importable afterwards; VID2DEPTH_GRAPH_OPTIMIZATION turns Grappler off or leaves it on."""
+importable afterwards, and without TensorFlow's load-time notices on stderr (every other line
+passed on); VID2DEPTH_GRAPH_OPTIMIZATION turns Grappler off or leaves it on."""
 
 import os
 import subprocess
