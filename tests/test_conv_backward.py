@@ -120,6 +120,26 @@ def test_planner_ignores_other_machines_and_a_corrupt_cache(tmp_path):
   assert json.loads(path.read_text())  # rewritten readable
 
 
+def test_machine_key_tells_cpu_kinds_with_one_model_name_apart(tmp_path):
+  # KVM guests name an AVX2-only and an AVX-512 EPYC alike ("AMD EPYC"); a plan timed on one
+  # (where oneDNN computes cnv7b's filter gradient fast) must not be reused on the other (where
+  # it falls back to its reference kernel, 0.3 s a call).
+  def cpuinfo(name, flags):
+    path = tmp_path / name
+    path.write_text(f'processor\t: 0\nmodel name\t: AMD EPYC\nflags\t\t: {flags}\n')
+    return str(path)
+  avx2 = cpuinfo('avx2', 'fpu sse2 avx avx2 fma')
+  bf16 = cpuinfo('bf16', 'fpu sse2 avx avx2 fma avx512f avx512_vnni avx512_bf16')
+  keys = {conv_backward.machine_key(avx2, {}), conv_backward.machine_key(bf16, {}),
+          conv_backward.machine_key(bf16, {'ONEDNN_MAX_CPU_ISA': 'AVX2'}),
+          conv_backward.machine_key(bf16, {'TF_ENABLE_ONEDNN_OPTS': '1'})}
+  assert len(keys) == 4
+  assert conv_backward.machine_key(avx2, {}).startswith('AMD EPYC (AVX2) | TF ')
+  assert '(AVX-512 BF16, oneDNN ISA AVX2)' in conv_backward.machine_key(
+      bf16, {'ONEDNN_MAX_CPU_ISA': 'AVX2'})
+  assert conv_backward.machine_key(avx2, {}) == conv_backward.machine_key(avx2, {})
+
+
 def test_real_timing_returns_a_valid_plan(tmp_path):
   planner = conv_backward.Planner(None, log=lambda line: None)
   dx, dw = planner.plan([2, 8, 8, 4], [3, 3, 4, 8])

@@ -24,8 +24,8 @@ Convention: NHWC; kernels [kh, kw, in, out] (Keras' and slim's layout).
 
 The plan for each (input shape, kernel shape) is timed once, eagerly, on random tensors of that
 shape, when the training step is first traced (about 0.2-0.5 s a shape at 320x192), and kept
-in `<cache dir>/conv_backward.json` per machine (CPU model, TensorFlow version, oneDNN
-setting, thread count): later runs reuse it. An alternative replaces a native kernel only
+in `<cache dir>/conv_backward.json` per machine (CPU model and kind, TensorFlow version,
+oneDNN setting, thread count): later runs reuse it. An alternative replaces a native kernel only
 when it is at least `MARGIN` faster, so noise does not swap kernels. Mode 'native' (train.py
 --conv_backward=native, or VID2DEPTH_CONV_BACKWARD=native) keeps TensorFlow's own gradients
 everywhere, as do GPUs, bfloat16, any shape not known when the step is traced, and every call
@@ -45,6 +45,7 @@ from typing import Callable, Dict, Optional, Sequence, Tuple
 import tensorflow as tf
 
 from vid2depth_indoor import config as config_lib
+from vid2depth_indoor import cpu_path
 
 MODES = config_lib.CONV_BACKWARD_MODES
 CACHE_ENV = 'VID2DEPTH_CACHE_DIR'
@@ -122,20 +123,27 @@ def eligible(x: tf.Tensor, w: tf.Tensor, strides, padding: str, dilation_rate) -
           and tuple(dilation_rate) == (1, 1) and k[0] == k[1] and k[0] % 2 == 1)
 
 
-def machine_key() -> str:
-  """What a plan depends on besides the shapes."""
+def machine_key(cpuinfo: str = '/proc/cpuinfo', environ=os.environ) -> str:
+  """What a plan depends on besides the shapes: the CPU (its model name and its kind, because
+  a virtual machine may call an AVX2-only and an AVX-512 EPYC alike, and oneDNN falls back to a
+  reference kernel on AVX2 for a shape that it computes fast on AVX-512), a cap on oneDNN's
+  instruction set if one is set, TensorFlow's version, the oneDNN setting and the threads."""
   model = platform.processor() or platform.machine()
   try:
-    with open('/proc/cpuinfo') as f:
+    with open(cpuinfo) as f:
       for line in f:
         if line.startswith('model name'):
           model = line.partition(':')[2].strip()
           break
   except OSError:
     pass
+  kind = cpu_path.cpu_kind(cpu_path.cpu_flags(cpuinfo))
+  isa = environ.get('ONEDNN_MAX_CPU_ISA') or environ.get('DNNL_MAX_CPU_ISA')
+  if isa:
+    kind += f', oneDNN ISA {isa}'
   threads = len(os.sched_getaffinity(0)) if hasattr(os, 'sched_getaffinity') else os.cpu_count()
-  onednn = os.environ.get('TF_ENABLE_ONEDNN_OPTS', 'default')
-  return f'{model} | TF {tf.__version__} | oneDNN {onednn} | {threads} threads'
+  onednn = environ.get('TF_ENABLE_ONEDNN_OPTS', 'default')
+  return f'{model} ({kind}) | TF {tf.__version__} | oneDNN {onednn} | {threads} threads'
 
 
 def default_cache_path() -> str:
