@@ -27,13 +27,25 @@ stamp_inputs() {
 STAMP="$VENV/.vid2depth_installed"
 WANT="$(stamp_inputs | sha256sum | cut -d' ' -f1)"
 HAVE="$(cat "$STAMP" 2>/dev/null || true)"
+# Every op library is there and suits this CPU (one built on another machine with -march=native
+# may use instructions this one lacks: it is rebuilt, not loaded).
 ops_present() {
   "$PY" - "$ROOT" <<'PYEOF'
 import glob, json, os, sys
 root = sys.argv[1]
+sys.path.insert(0, root)
+from vid2depth_indoor.ops import _loader
 ops = os.path.join(root, 'vid2depth_indoor', 'ops')
 families = sorted({os.path.basename(p).split('_')[0] for p in glob.glob(os.path.join(ops, '*_*.cc'))})
-sys.exit(0 if all(os.path.exists(os.path.join(ops, f'_{f}_ops.so')) for f in families) else 1)
+paths = [os.path.join(ops, f'_{f}_ops.so') for f in families]
+if not all(os.path.exists(p) for p in paths):
+  sys.exit(1)
+for p in paths:
+  missing = _loader.missing_instructions(p)
+  if missing:
+    print(f'[setup] {os.path.basename(p)} was built for instructions this CPU lacks '
+          f'({" ".join(missing)}): rebuilding it here')
+    sys.exit(1)
 PYEOF
 }
 if [ "$WANT" != "$HAVE" ] || ! ops_present; then
@@ -44,11 +56,12 @@ if [ "$WANT" != "$HAVE" ] || ! ops_present; then
   "$PY" -m pip install -q --no-build-isolation -e "$ROOT[test,charts]" >"$VENV/pip_install.log" 2>&1 ||
     { cat "$VENV/pip_install.log" >&2; echo "[setup] pip install failed (log above)" >&2; exit 1; }
   # pip's editable install builds the ops and copies them in place, but not always after a
-  # source changed: build them in place again only where a library is missing or older than a
-  # source (a fresh install skips this second build of about a minute).
+  # source changed: build them in place again (--force: whatever is in build/ may be from
+  # another CPU) only where a library is missing, older than a source or built for another CPU
+  # (a fresh install skips this second build of about a minute).
   if ! ops_present || [ -n "$(find "$ROOT/vid2depth_indoor/ops" -maxdepth 1 \( -name '*.cc' -o \
       -name '*.h' \) -newer "$(ls -t "$ROOT"/vid2depth_indoor/ops/_*_ops.so | tail -n 1)")" ]; then
-    (cd "$ROOT" && "$PY" setup.py -q build_ext --inplace >"$VENV/ops_build.log" 2>&1) ||
+    (cd "$ROOT" && "$PY" setup.py -q build_ext --inplace --force >"$VENV/ops_build.log" 2>&1) ||
       { echo "[setup] building the ops failed; see $VENV/ops_build.log" >&2; exit 1; }
   fi
   "$PY" - "$ROOT" <<'PYEOF'

@@ -7,6 +7,7 @@ the target's points moved and point-to-point ICP only approaches the true motion
 
 import os
 import pathlib
+import shutil
 import subprocess
 import sys
 import textwrap
@@ -300,6 +301,56 @@ def test_library_records_installed_tensorflow_version():
   require_op_library('icp')
   from vid2depth_indoor.ops import _loader  # pylint: disable=import-outside-toplevel
   assert _loader.recorded_tf_version(_loader.library_path('icp')) == tf.__version__
+
+
+def test_library_records_the_instruction_sets_it_was_compiled_for():
+  # The reference is the compiler itself: the extensions g++ enables for setup.py's -march.
+  require_op_library('icp')
+  from vid2depth_indoor import cpu_path  # pylint: disable=import-outside-toplevel
+  from vid2depth_indoor.ops import _loader  # pylint: disable=import-outside-toplevel
+  if shutil.which('g++') is None or os.environ.get('VID2DEPTH_OPS_CXXFLAGS'):
+    pytest.skip('needs g++ and the default compile flags')
+  march = os.environ.get('VID2DEPTH_OPS_MARCH', 'native')
+  macros = subprocess.run(['g++', f'-march={march}', '-dM', '-E', '-x', 'c++', os.devnull],
+                          capture_output=True, text=True, check=True).stdout
+  recorded = _loader.recorded_isa(_loader.library_path('icp'))
+  for macro, flag in (('__AVX2__', 'avx2'), ('__FMA__', 'fma'), ('__AVX512F__', 'avx512f'),
+                      ('__AVX512BW__', 'avx512bw'), ('__AVX512BF16__', 'avx512_bf16'),
+                      ('__AMX_TILE__', 'amx_tile')):
+    assert (f'#define {macro} 1' in macros) == (flag in recorded), (macro, recorded)
+  assert set(recorded) <= cpu_path.cpu_flags()  # built here, for here
+  assert _loader.missing_instructions(_loader.library_path('icp')) == []
+
+
+def test_library_built_for_another_cpu_is_refused_naming_what_it_lacks(tmp_path, monkeypatch):
+  # A checkout built on an AVX-512 machine and run on an AVX2-only one would die of an illegal
+  # instruction inside tf.load_op_library; the loader refuses it first, in one line.
+  require_op_library('icp')
+  from vid2depth_indoor.ops import _loader  # pylint: disable=import-outside-toplevel
+  library = _loader.library_path('icp')
+  recorded = _loader.recorded_isa(library)
+  if not recorded:
+    pytest.skip('a library compiled for no x86 extension')
+  shutil.copy(library, tmp_path / '_icp_ops.so')
+  lacking = recorded[-1]
+  others = ' '.join(sorted(set(recorded) - {lacking}) + ['fpu', 'sse2'])
+  (tmp_path / 'cpuinfo').write_text(f'processor\t: 0\nmodel name\t: Other CPU\nflags\t\t: '
+                                    f'{others}\n')
+  monkeypatch.setenv('VID2DEPTH_OPS_DIR', str(tmp_path))
+  monkeypatch.setenv('VID2DEPTH_CPUINFO', str(tmp_path / 'cpuinfo'))
+  assert _loader.missing_instructions(str(tmp_path / '_icp_ops.so')) == [lacking]
+  with pytest.raises(_loader.OpLibraryError) as raised:
+    _loader.load_op_library('icp')
+  message = str(raised.value)
+  assert '\n' not in message
+  assert str(tmp_path / '_icp_ops.so') in message and f'lacks ({lacking})' in message
+  assert 'VID2DEPTH_OPS_MARCH=x86-64-v2' in message and 'scripts/test.sh' in message
+  # Without the marker (a library from before it) or without readable flags nothing is refused.
+  (tmp_path / 'old.so').write_bytes(b'\0VID2DEPTH_TF_VERSION=' + tf.__version__.encode() + b'\0')
+  assert _loader.recorded_isa(str(tmp_path / 'old.so')) is None
+  assert _loader.missing_instructions(str(tmp_path / 'old.so')) == []
+  monkeypatch.setenv('VID2DEPTH_CPUINFO', str(tmp_path / 'no_such_file'))
+  assert _loader.missing_instructions(str(tmp_path / '_icp_ops.so')) == []
 
 
 def test_missing_library_raises_actionable_error(tmp_path):

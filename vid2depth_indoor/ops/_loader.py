@@ -4,8 +4,13 @@ Each op family (`icp`, `filters`) is one shared library `_<name>_ops.so` in this
 by `setup.py` against the TensorFlow that is installed (`pip install --no-build-isolation -e .`,
 which the README's commands run). The build writes the TensorFlow version into the library as
 the marker string `VID2DEPTH_TF_VERSION=<version>`; a library built against another TensorFlow
-is refused before it is loaded (a mismatched ABI crashes rather than fails). Set
-`VID2DEPTH_OPS_DIR` to load the libraries from another folder. Nothing falls back silently.
+is refused before it is loaded (a mismatched ABI crashes rather than fails). A second marker,
+`VID2DEPTH_ISA= <flags>;`, lists the instruction-set extensions it was compiled for (setup.py
+uses -march=native): a library built on another CPU is refused on one that lacks any of them
+(an illegal instruction would kill the process), e.g. a checkout built on an AVX-512 machine and
+run on an AVX2-only one. Set `VID2DEPTH_OPS_DIR` to load the libraries from another folder, and
+`VID2DEPTH_CPUINFO` to read the CPU's flags from another file than /proc/cpuinfo (tests).
+Nothing falls back silently.
 """
 
 from __future__ import annotations
@@ -13,10 +18,13 @@ from __future__ import annotations
 import json
 import os
 import re
-from typing import Optional
+from typing import FrozenSet, List, Optional
+
+from vid2depth_indoor import cpu_path
 
 OPS_DIR = os.path.dirname(os.path.abspath(__file__))
 VERSION_MARKER = b'VID2DEPTH_TF_VERSION='
+ISA_MARKER = b'VID2DEPTH_ISA='
 BUILD_STATUS_FILE = '_build_status.json'
 REBUILD_HINT = ('rebuild it with `scripts/test.sh --collect-only -q` (or '
                 '`.venv/bin/pip install --no-build-isolation -e .`) from the repository root')
@@ -39,6 +47,29 @@ def recorded_tf_version(path: str) -> Optional[str]:
   return match.group(1).decode() if match else None
 
 
+def recorded_isa(path: str) -> Optional[List[str]]:
+  """The instruction-set extensions (cpuinfo names) a library was compiled for, or None when
+  it carries no such marker (built before the marker existed)."""
+  with open(path, 'rb') as f:
+    data = f.read()
+  match = re.search(re.escape(ISA_MARKER) + rb'([a-z0-9_ ]*);', data)
+  return match.group(1).decode().split() if match else None
+
+
+def _cpu_flags() -> FrozenSet[str]:
+  return cpu_path.cpu_flags(os.environ.get('VID2DEPTH_CPUINFO') or '/proc/cpuinfo')
+
+
+def missing_instructions(path: str) -> List[str]:
+  """Extensions the library was compiled for that this CPU lacks ([] where the CPU's flags
+  cannot be read, or the library carries no marker)."""
+  flags = _cpu_flags()
+  isa = recorded_isa(path)
+  if not flags or not isa:
+    return []
+  return [flag for flag in isa if flag not in flags]
+
+
 def _build_failure(name: str) -> Optional[str]:
   path = os.path.join(OPS_DIR, BUILD_STATUS_FILE)
   try:
@@ -55,7 +86,8 @@ def load_op_library(name: str):
 
   Raises:
     OpLibraryError: the library is missing (never built, or its build failed, e.g. because no
-      C++ compiler is installed), was built against another TensorFlow, or fails to load.
+      C++ compiler is installed), was built against another TensorFlow or for instructions this
+      CPU lacks, or fails to load.
   """
   import tensorflow as tf  # Deferred: gen_data imports nothing that pulls TensorFlow in.
 
@@ -72,6 +104,12 @@ def load_op_library(name: str):
     raise OpLibraryError(
         f'{path} was built against TensorFlow {built_for or "(unknown)"} but TensorFlow '
         f'{tf.__version__} is installed; {REBUILD_HINT}.')
+  missing = missing_instructions(path)
+  if missing:
+    raise OpLibraryError(
+        f'{path} was compiled for instructions this CPU lacks ({" ".join(missing)}), so it was '
+        f'built on another machine (setup.py compiles with -march=native); {REBUILD_HINT} on '
+        'this one, or build once for all your machines with VID2DEPTH_OPS_MARCH=x86-64-v2.')
   try:
     return tf.load_op_library(path)
   except (tf.errors.NotFoundError, OSError) as e:
