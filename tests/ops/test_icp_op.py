@@ -329,11 +329,14 @@ def test_library_built_for_another_cpu_is_refused_naming_what_it_lacks(tmp_path,
   from vid2depth_indoor.ops import _loader  # pylint: disable=import-outside-toplevel
   library = _loader.library_path('icp')
   recorded = _loader.recorded_isa(library)
-  if not recorded:
-    pytest.skip('a library compiled for no x86 extension')
+  checked = [flag for flag in recorded or [] if flag in _loader.CHECKED_EXTENSIONS]
+  if not checked:
+    pytest.skip('a library compiled for no checked x86 extension')
   shutil.copy(library, tmp_path / '_icp_ops.so')
-  lacking = recorded[-1]
-  others = ' '.join(sorted(set(recorded) - {lacking}) + ['fpu', 'sse2'])
+  lacking = checked[-1]
+  # The fake CPU also lacks every newer name (an older kernel does not print them): those are
+  # not held against the library.
+  others = ' '.join(sorted(set(checked) - {lacking}) + ['fpu', 'sse2'])
   (tmp_path / 'cpuinfo').write_text(f'processor\t: 0\nmodel name\t: Other CPU\nflags\t\t: '
                                     f'{others}\n')
   monkeypatch.setenv('VID2DEPTH_OPS_DIR', str(tmp_path))

@@ -8,7 +8,7 @@ is refused before it is loaded (a mismatched ABI crashes rather than fails). A s
 `VID2DEPTH_ISA= <flags>;`, lists the instruction-set extensions it was compiled for (setup.py
 uses -march=native): a library built on another CPU is refused on one that lacks any of them
 (an illegal instruction would kill the process), e.g. a checkout built on an AVX-512 machine and
-run on an AVX2-only one. Set `VID2DEPTH_OPS_DIR` to load the libraries from another folder, and
+run on an AVX2-only one; only the extensions in CHECKED_EXTENSIONS are compared. Set `VID2DEPTH_OPS_DIR` to load the libraries from another folder, and
 `VID2DEPTH_CPUINFO` to read the CPU's flags from another file than /proc/cpuinfo (tests).
 Nothing falls back silently.
 """
@@ -25,6 +25,13 @@ from vid2depth_indoor import cpu_path
 OPS_DIR = os.path.dirname(os.path.abspath(__file__))
 VERSION_MARKER = b'VID2DEPTH_TF_VERSION='
 ISA_MARKER = b'VID2DEPTH_ISA='
+# The extensions the check compares: names that every Linux since 4.x prints in /proc/cpuinfo.
+# A newer name (avx512_bf16, avx_vnni, amx_tile, ...) is missing there under an older kernel
+# even on a CPU that has it, which would refuse a library built on that very machine; the
+# failure that matters, an AVX-512 build on an AVX2-only CPU, shows in these names.
+CHECKED_EXTENSIONS = frozenset({'sse4_1', 'sse4_2', 'popcnt', 'avx', 'avx2', 'fma', 'f16c',
+                                'bmi1', 'bmi2', 'avx512f', 'avx512dq', 'avx512cd', 'avx512bw',
+                                'avx512vl'})
 BUILD_STATUS_FILE = '_build_status.json'
 REBUILD_HINT = ('rebuild it with `scripts/test.sh --collect-only -q` (or '
                 '`.venv/bin/pip install --no-build-isolation -e .`) from the repository root')
@@ -61,13 +68,13 @@ def _cpu_flags() -> FrozenSet[str]:
 
 
 def missing_instructions(path: str) -> List[str]:
-  """Extensions the library was compiled for that this CPU lacks ([] where the CPU's flags
-  cannot be read, or the library carries no marker)."""
+  """Extensions (of CHECKED_EXTENSIONS) the library was compiled for that this CPU lacks ([]
+  where the CPU's flags cannot be read, or the library carries no marker)."""
   flags = _cpu_flags()
   isa = recorded_isa(path)
   if not flags or not isa:
     return []
-  return [flag for flag in isa if flag not in flags]
+  return [flag for flag in isa if flag in CHECKED_EXTENSIONS and flag not in flags]
 
 
 def _build_failure(name: str) -> Optional[str]:
