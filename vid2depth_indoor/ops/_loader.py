@@ -46,21 +46,23 @@ def library_path(name: str) -> str:
   return os.path.join(directory, f'_{name}_ops.so')
 
 
+def _marker(path: str, marker: bytes, value: bytes) -> Optional[str]:
+  """The text after `marker` in the library's bytes (matching the regex `value`), or None."""
+  with open(path, 'rb') as f:
+    match = re.search(re.escape(marker) + value, f.read())
+  return match.group(1).decode() if match else None
+
+
 def recorded_tf_version(path: str) -> Optional[str]:
   """The TensorFlow version a library was built against (from its marker string), or None."""
-  with open(path, 'rb') as f:
-    data = f.read()
-  match = re.search(re.escape(VERSION_MARKER) + rb'([0-9A-Za-z.\-+]+)', data)
-  return match.group(1).decode() if match else None
+  return _marker(path, VERSION_MARKER, rb'([0-9A-Za-z.\-+]+)')
 
 
 def recorded_isa(path: str) -> Optional[List[str]]:
   """The instruction-set extensions (cpuinfo names) a library was compiled for, or None when
   it carries no such marker (built before the marker existed)."""
-  with open(path, 'rb') as f:
-    data = f.read()
-  match = re.search(re.escape(ISA_MARKER) + rb'([a-z0-9_ ]*);', data)
-  return match.group(1).decode().split() if match else None
+  isa = _marker(path, ISA_MARKER, rb'([a-z0-9_ ]*);')
+  return None if isa is None else isa.split()
 
 
 def _cpu_flags() -> FrozenSet[str]:
