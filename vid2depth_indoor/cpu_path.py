@@ -20,7 +20,7 @@ from __future__ import annotations
 import dataclasses
 import os
 import sys
-from typing import FrozenSet, Mapping, Optional
+from typing import FrozenSet, Mapping, Optional, Sequence
 
 ENV = 'TF_ENABLE_ONEDNN_OPTS'
 # CPU flags (as /proc/cpuinfo spells them) with which TensorFlow itself turns oneDNN on.
@@ -48,17 +48,23 @@ class Choice:
     return f'[{program}] CPU: {self.cpu_kind}, bfloat16 {bf16}; oneDNN {state}: {self.reason}'
 
 
-def cpu_flags(cpuinfo: str = '/proc/cpuinfo') -> FrozenSet[str]:
-  """The first CPU's feature flags ('flags' on x86, 'Features' on Arm); empty where unreadable."""
+def cpuinfo_field(keys: Sequence[str], cpuinfo: str = '/proc/cpuinfo') -> Optional[str]:
+  """The value of the first line of `cpuinfo` whose key is one of `keys` (the first CPU's),
+  or None where there is none or the file is unreadable."""
   try:
     with open(cpuinfo) as f:
       for line in f:
         key, _, value = line.partition(':')
-        if key.strip() in ('flags', 'Features'):
-          return frozenset(value.split())
+        if key.strip() in keys:
+          return value.strip()
   except OSError:
     pass
-  return frozenset()
+  return None
+
+
+def cpu_flags(cpuinfo: str = '/proc/cpuinfo') -> FrozenSet[str]:
+  """The first CPU's feature flags ('flags' on x86, 'Features' on Arm); empty where unreadable."""
+  return frozenset((cpuinfo_field(('flags', 'Features'), cpuinfo) or '').split())
 
 
 def cpu_kind(flags: FrozenSet[str]) -> str:

@@ -128,15 +128,8 @@ def machine_key(cpuinfo: str = '/proc/cpuinfo', environ=os.environ) -> str:
   a virtual machine may call an AVX2-only and an AVX-512 EPYC alike, and oneDNN falls back to a
   reference kernel on AVX2 for a shape that it computes fast on AVX-512), a cap on oneDNN's
   instruction set if one is set, TensorFlow's version, the oneDNN setting and the threads."""
-  model = platform.processor() or platform.machine()
-  try:
-    with open(cpuinfo) as f:
-      for line in f:
-        if line.startswith('model name'):
-          model = line.partition(':')[2].strip()
-          break
-  except OSError:
-    pass
+  model = (cpu_path.cpuinfo_field(('model name',), cpuinfo) or platform.processor()
+           or platform.machine())
   kind = cpu_path.cpu_kind(cpu_path.cpu_flags(cpuinfo))
   isa = environ.get('ONEDNN_MAX_CPU_ISA') or environ.get('DNNL_MAX_CPU_ISA')
   if isa:
