@@ -31,7 +31,7 @@ HAVE="$(cat "$STAMP" 2>/dev/null || true)"
 # may use instructions this one lacks: it is rebuilt, not loaded).
 ops_present() {
   "$PY" - "$ROOT" <<'PYEOF'
-import glob, json, os, sys
+import glob, os, sys
 root = sys.argv[1]
 sys.path.insert(0, root)
 from vid2depth_indoor.ops import _loader
