@@ -24,8 +24,9 @@ orientation (gen_data/rectify.py).
 --data_dir records the settings that made it (gen_data.json): rerunning with the same settings
 rewrites it; a --data_dir made with other settings (size, sample_every, source, ...) is refused
 with one line naming them, unless --overwrite, which first deletes gen_data's own files there
-(train/val/test lists, the strips of the recorded sequences, video test frames, gen_data.json)
-and leaves any other file alone.
+(those gen_data.files lists: train/val/test lists, strips, video test frames; and the records),
+and only from a folder that holds nothing else: any other file is named and refused, never
+deleted. --data_dir is never one of the --dataset_dir or --depth_dir inputs, nor holds one.
 
 Imports no TensorFlow: it forks worker processes.
 """

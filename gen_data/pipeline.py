@@ -82,6 +82,8 @@ class Summary:
     num_test: lines of test.txt.
     num_test_with_depth: test lines with a depth path.
     num_test_with_pose: test lines with a pose.
+    num_test_depth_wrong_size: test frames whose depth PNG is not their colour frame's size
+      (listed with depth '-').
     decoded: frame decodes done (each training frame about once).
     dropped: rgb path -> reason, for every frame that could not be used.
     seconds: wall time.
@@ -106,6 +108,7 @@ class Summary:
   num_test: int = 0
   num_test_with_depth: int = 0
   num_test_with_pose: int = 0
+  num_test_depth_wrong_size: int = 0
   decoded: int = 0
   dropped: Dict[str, str] = dataclasses.field(default_factory=dict)
   seconds: float = 0.0
@@ -214,8 +217,31 @@ def _check_files(paths: SequenceType[str]) -> List[Optional[str]]:
   return [data_format.check_image_file(p) for p in paths]
 
 
-def _check_depths(paths: SequenceType[str]) -> List[Optional[str]]:
-  return [data_format.check_depth_png(p) for p in paths]
+DEPTH_SIZE_MISMATCH = 'size'  # _check_depths' reason prefix for a depth map of another size
+
+
+def _check_depths(items: SequenceType[Tuple[str, Optional[str], Optional[Tuple[int, int]]]]
+                  ) -> List[Optional[str]]:
+  """Header checks of test frames' depth PNGs: None where usable, else the reason.
+
+  Each item is (depth PNG, its colour frame's file or None, the colour frame's size or None:
+  read from the file's header then). A depth map of another size than its colour frame is not
+  registered to it (the reason then starts with DEPTH_SIZE_MISMATCH).
+  """
+  reasons: List[Optional[str]] = []
+  for depth_path, rgb_path, rgb_size in items:
+    reason = data_format.check_depth_png(depth_path)
+    if reason is None:
+      try:
+        depth_size = data_format.image_size(depth_path)
+        rgb_size = rgb_size or data_format.image_size(rgb_path)
+      except data_format.FormatError:
+        rgb_size = depth_size = None  # An unreadable colour frame is dropped elsewhere.
+      if depth_size != rgb_size:
+        reason = (f'{DEPTH_SIZE_MISMATCH} {depth_size[0]}x{depth_size[1]}, its colour frame '
+                  f'{rgb_size[0]}x{rgb_size[1]}')
+    reasons.append(reason)
+  return reasons
 
 
 def _process_task(task: Tuple[Dict[str, Any], Dict[int, str], List[Tuple[Tuple[int, ...], str]],
@@ -428,6 +454,14 @@ def _write_record(data_dir: str, config: GenDataConfig, summary: 'Summary') -> N
     raise GenDataError(str(e)) from None
 
 
+def _record_files(data_dir: str, paths: List[str]) -> None:
+  """Lists paths (relative to data_dir, or absolute) in gen_data's files record."""
+  try:
+    output_dirs.record_files(data_dir, RECORD_NAME, paths)
+  except output_dirs.OutputDirError as e:
+    raise GenDataError(str(e)) from None
+
+
 # GenDataConfig fields that do not change the output (not compared on a rerun).
 _UNRECORDED_FIELDS = ('data_dir', 'num_threads', 'overwrite')
 
@@ -443,8 +477,9 @@ def record_settings(config: GenDataConfig) -> Dict[str, Any]:
 
 def owned_files(data_dir: str, record: Optional[Dict[str, Any]],
                 folders: SequenceType[str] = ()) -> List[str]:
-  """gen_data's own files in data_dir: the lists, the strips of the recorded folders and of
-  `folders` (.jpg, _cam.txt, _rot.txt), a video's test frames. --overwrite deletes these."""
+  """gen_data's files in a data_dir written before files records existed (output_dirs.py): the
+  lists, the strips of the recorded folders and of `folders` (.jpg, _cam.txt, _rot.txt), a
+  video's test frames. A data_dir with gen_data.files lists its own files there instead."""
   names = list(folders) + [f for f in ((record or {}).get('folders') or [])
                            if isinstance(f, str) and f and os.sep not in f and f not in folders]
   files = [os.path.join(data_dir, n) for n in (data_format.TRAIN_LIST_NAME,
@@ -471,6 +506,26 @@ def _load_sequence(dataset_dir: str, config: GenDataConfig, data_dir: str,
                                          config.video_fps, config.max_difference, reporter)
   except tum.SequenceError as e:
     raise GenDataError(str(e)) from None
+
+
+def _check_listable(source: str, seq: Sequence, folder: str) -> None:
+  """Refuses names the lists cannot hold, before anything is written (GenDataError).
+
+  train.txt holds a folder name with spaces (format.check_folder_name), but test.txt's lines
+  are white-space separated: a frame or depth path with white space in it (relative to the
+  sequence folder, which itself may hold spaces) cannot be listed.
+  """
+  try:
+    data_format.check_folder_name(folder, f'--dataset_dir={source}')
+  except data_format.FormatError as e:
+    raise GenDataError(str(e)) from None
+  for f in seq.frames:
+    for path in (f.rgb_rel, f.depth_rel or ''):
+      if any(c.isspace() for c in path):
+        raise GenDataError(f'{os.path.join(seq.list_dir, path)}: test.txt lists frames by '
+                           f'their path relative to {seq.list_dir}, and this one holds white '
+                           'space; rename the file or folder (the sequence folder itself may '
+                           'hold spaces)')
 
 
 def folder_names(names: SequenceType[str]) -> List[str]:
@@ -616,6 +671,13 @@ def _generate_sequence(source: str, seq: Sequence, folder: str, config: GenDataC
                 + (f' ({", ".join(options)})' if options else '') +
                 f', {len(plan.test_frames)} test frames '
                 f'({config.test_split}); {num_threads} threads')
+  # Listed in gen_data's files record before they are written (output_dirs.record_files).
+  _record_files(data_dir, [os.path.join(folder, fid + ending) for _, fid in work
+                           for ending in ('.jpg', '_cam.txt')
+                           + (('_rot.txt',) if config.rectify != 'none' else ())]
+                + ([os.path.join(seq.list_dir, video_lib.VIDEO_FRAMES_DIR,
+                                 frames[i].stamp + '.png') for i in plan.test_frames]
+                   if seq.video_file else []))
   written: List[str] = []
   if seq.video_file:
     written = _process_video_file(seq, work, plan.test_frames, settings, reporter, summary,
@@ -652,9 +714,11 @@ def _generate_sequence(source: str, seq: Sequence, folder: str, config: GenDataC
   # 5. Depth of the test frames: header checks only.
   tests = [frames[i] for i in plan.test_frames]
   with_depth = [f for f in tests if f.depth_file]
-  depth_reasons = _map_chunks(pool, _check_depths, [f.depth_file for f in with_depth],
-                              num_threads)
-  unusable = []
+  depth_reasons = _map_chunks(
+      pool, _check_depths,
+      [(f.depth_file, f.rgb_file, (src_w, src_h) if seq.video_file else None)
+       for f in with_depth], num_threads)
+  unusable, other_size = [], []
   for f, reason in zip(with_depth, depth_reasons):
     if reason is None:
       continue
@@ -662,10 +726,16 @@ def _generate_sequence(source: str, seq: Sequence, folder: str, config: GenDataC
       raise GenDataError(f'{f.depth_file}: depth must be a 16-bit PNG (metres x '
                          f'--depth_scale={config.depth_scale:g}), but it is {reason[6:]}; '
                          'point --depth_dir / depth.txt at the raw 16-bit depth')
-    unusable.append(f'{f.depth_rel} ({reason})')
+    (other_size if reason.startswith(DEPTH_SIZE_MISMATCH) else unusable).append(
+        f'{f.depth_rel} ({reason})')
     f.depth_rel = None
   reporter.warn_files(unusable, 'depth PNGs of test frames are unreadable',
                       'their test lines get depth "-"')
+  # Scored, such a map would be resized onto a colour frame it is not registered to.
+  summary.num_test_depth_wrong_size += len(other_size)
+  reporter.warn_files(other_size, 'depth PNGs of test frames are not the size of their colour '
+                      'frame', 'their test lines get depth "-" and they are not evaluated; '
+                      'register the depth to the colour camera at its resolution')
   _check_depth_scale(with_depth, config.depth_scale, reporter)
   # Snippets keep the split's order, whatever order the workers finished in.
   done = set(written)
@@ -695,6 +765,12 @@ def generate(config: GenDataConfig, reporter: Optional[Reporter] = None) -> Summ
   if not config.data_dir:
     raise GenDataError('--data_dir (the output folder) is required')
   data_dir = os.path.abspath(config.data_dir)
+  try:  # The output is never an input, nor holds one (output_dirs.check_distinct).
+    output_dirs.check_distinct([('--data_dir', config.data_dir)],
+                               [('--dataset_dir', d) for d in sources]
+                               + [('--depth_dir', config.depth_dir)])
+  except output_dirs.OutputDirError as e:
+    raise GenDataError(str(e)) from None
   num_threads = config.num_threads or os.cpu_count() or 1
 
   seqs = [_load_sequence(source, config, data_dir, reporter) for source in sources]
@@ -724,6 +800,8 @@ def generate(config: GenDataConfig, reporter: Optional[Reporter] = None) -> Summ
                   '(as vid2depth); pass --undistort to remove it with TUM\'s coefficients')
 
   folders = folder_names([s.name for s in seqs])
+  for source, seq, folder in zip(sources, seqs, folders):  # Before anything is written.
+    _check_listable(source, seq, folder)
   summary = Summary(data_dir=data_dir, folder=','.join(folders), num_sequences=len(seqs),
                     threads=num_threads)
   # Before anything is written: a --data_dir made with other settings is refused (or, with
@@ -731,7 +809,7 @@ def generate(config: GenDataConfig, reporter: Optional[Reporter] = None) -> Summ
   try:
     output_dirs.prepare_output_dir(
         data_dir, '--data_dir', 'gen_data', RECORD_NAME, record_settings(config),
-        lambda d, record: owned_files(d, record, folders), config.overwrite)
+        lambda d, record: owned_files(d, record), config.overwrite)
   except output_dirs.OutputDirError as e:
     raise GenDataError(str(e)) from None
   rng = np.random.RandomState(config.val_seed)
@@ -759,17 +837,15 @@ def generate(config: GenDataConfig, reporter: Optional[Reporter] = None) -> Summ
            for fid, val in written if not val]
   val = [(folder, fid) for folder, written in zip(folders, snippets_of)
          for fid, val in written if val]
-  data_format.write_split_list(os.path.join(data_dir, data_format.TRAIN_LIST_NAME), train)
   val_path = os.path.join(data_dir, data_format.VAL_LIST_NAME)
+  _record_files(data_dir, [data_format.TRAIN_LIST_NAME, data_format.TEST_LIST_NAME]
+                + ([data_format.VAL_LIST_NAME] if config.val_fraction > 0 else []))
+  data_format.write_split_list(os.path.join(data_dir, data_format.TRAIN_LIST_NAME), train)
   if config.val_fraction > 0:
     data_format.write_split_list(val_path, val)
   elif os.path.exists(val_path):
     os.remove(val_path)  # A stale val.txt from an earlier run would contradict this one.
   test_lines = [t for block in blocks for t in block.frames]
-  for t in test_lines:
-    for p in (t.rgb_path, t.depth_path or ''):
-      if any(c.isspace() for c in p):
-        raise GenDataError(f'{p}: test.txt paths cannot contain spaces; rename the files')
   seen: Dict[str, str] = {}
   for folder, block in zip(folders, blocks):
     shared = sorted({t.timestamp for t in block.frames if t.timestamp in seen})
@@ -800,5 +876,8 @@ def generate(config: GenDataConfig, reporter: Optional[Reporter] = None) -> Summ
       f'{summary.seconds:.1f} s: {summary.frames_per_second:.1f} source frames/s, '
       f'{summary.decoded} decoded ({summary.decoded_per_second:.1f} decoded frames/s), '
       f'{num_threads} threads' + (f'; {len(summary.dropped)} frames dropped'
-                                  if summary.dropped else '') + summary.rotation_note())
+                                  if summary.dropped else '')
+      + (f'; {summary.num_test_depth_wrong_size} test depth maps left out (not the size of '
+         'their colour frame)' if summary.num_test_depth_wrong_size else '')
+      + summary.rotation_note())
   return summary

@@ -171,7 +171,90 @@ def world(module_tmp):
   w['pb_corrupt'].mkdir()
   (w['pb_corrupt'] / 'saved_model.pb').write_bytes(b'\x0a\xff\xff\xff garbage')
   w['flagfile_missing'] = root / 'missing.flags'
+
+  # Outputs that are inputs, and folders of other owners (output_dirs.py), each its own copy:
+  # on code without these checks the cases would write into them.
+  w['nest'] = root / 'nest'
+  _copy_tree(seq, w['nest'] / 'seq')
+  w['model_stub'] = root / 'model_stub'
+  w['model_stub'].mkdir()
+  w['test_list_copy'] = root / 'test_copy.txt'
+  w['test_list_copy'].write_text(test_list.read_text())
+  w['video_copy'] = root / 'clip_copy.avi'
+  w['video_copy'].write_bytes(w['video'].read_bytes())
+  from vid2depth_indoor import output_dirs  # pylint: disable=import-outside-toplevel
+  for name, program, names in (('elwf_preds', 'elwf_inference', [f'{i:06d}' for i in range(4)]),
+                               ('user_preds', 'elwf_inference', ['f0', 'f1', 'precious'])):
+    w[name] = root / name  # As today's elwf_inference leaves them: a record, no files record.
+    w[name].mkdir()
+    for stem in names:
+      np.save(w[name] / f'{stem}.npy', np.ones((2, 2), np.float32))
+    source = str(w['video'] if name == 'elwf_preds' else w['images'])
+    output_dirs.write_record(str(w[name]), 'elwf_inference.json', program,
+                             {'input': source}, complete=True, frames=len(names))
+  # A user's precious.npy among a program's outputs (its record, no files record), and a
+  # user's notes.txt beside a SavedModel: --overwrite must refuse, never delete them.
+  for name, program, record, own in (
+      ('stream_arrays', 'stream', 'stream.json', '000000.npy'),
+      ('ego_out', 'predict_egomotion', 'egomotion.json', '1000.000000.npy')):
+    w[name] = root / name
+    w[name].mkdir()
+    for stem in (own, 'precious.npy'):
+      np.save(w[name] / stem, np.ones((2, 2), np.float32))
+    output_dirs.write_record(str(w[name]), record, program, {'filter': 'max'}, complete=True)
+  w['sm_notes'] = root / 'sm_notes'
+  (w['sm_notes'] / 'variables').mkdir(parents=True)
+  (w['sm_notes'] / 'saved_model.pb').write_bytes(b'an earlier export')
+  (w['sm_notes'] / 'notes.txt').write_text('mine\n')
+
+  # Paths and ground truth that name the real cause (issue 32): a sequence folder whose name
+  # train.txt cannot hold (a trailing space), another sequence than the list's, predictions of
+  # another sequence, truncated ground truth, a SavedModel where a training checkpoint belongs.
+  w['seq_trailing_space'] = _copy_tree(seq, root / 'trailing' / 'seq ')
+  w['seq_other'] = fakes.write_sequence(root / 'seq_other', 12, start=2000.0)
+  w['preds_other'] = root / 'preds_other'
+  w['preds_other'].mkdir()
+  for stamp in fakes.stamps(w['seq_other'])[:3]:
+    np.save(w['preds_other'] / f'{stamp}.npy', np.ones((32, 64), np.float32))
+  w['seq_truncated_depth'] = _copy_tree(seq, root / 'seq_truncated_depth')
+  for png in (w['seq_truncated_depth'] / 'depth').glob('*.png'):
+    png.write_bytes(png.read_bytes()[:60])  # The header survives, the pixels do not.
+  w['saved_model'] = root / 'saved_model'
+  (w['saved_model'] / 'variables').mkdir(parents=True)
+  (w['saved_model'] / 'saved_model.pb').write_bytes(b'')
+  (w['saved_model'] / 'variables' / 'variables.index').write_bytes(b'')
+  _checkpoint_cases(root, w)
   return {k: str(v) for k, v in w.items()}
+
+
+_HELD_LOCKS = []  # The world's lock on {locked}, held by this process while the module runs.
+
+
+def _checkpoint_cases(root, w):
+  """Checkpoints that know their config, and a locked checkpoint folder (issue 32): a
+  config.json edited to another size than the checkpoint's stored config, one written before
+  checkpoints stored theirs with its config.json gone, a folder this process holds the lock on."""
+  import tensorflow as tf  # pylint: disable=import-outside-toplevel
+  from vid2depth_indoor import checkpoints  # pylint: disable=import-outside-toplevel
+  from vid2depth_indoor import run_lock  # pylint: disable=import-outside-toplevel
+  experiment = config_lib.ExperimentConfig(data=config_lib.DataConfig(
+      data_dir=str(w['data']), img_height=32, img_width=64, batch_size=2))
+  model = checkpoints.build_model(experiment)
+  step = tf.Variable(1, dtype=tf.int64)
+  for name, stores_config in (('ckpt_resized', True), ('ckpt_resized_train', True),
+                              ('ckpt_old', False)):
+    w[name] = root / name
+    objects = dict(model=model, step=step)
+    if stores_config:
+      objects[checkpoints.CONFIG_ATTRIBUTE] = checkpoints.config_variable(experiment)
+      config_lib.save_config(config_lib.replace(
+          experiment, data=config_lib.replace(experiment.data, img_height=64)), str(w[name]))
+    tf.train.CheckpointManager(tf.train.Checkpoint(**objects), str(w[name]), max_to_keep=1,
+                               checkpoint_name='model').save(checkpoint_number=1)
+  w['locked'] = root / 'locked'
+  w['locked'].mkdir()
+  _HELD_LOCKS.append(run_lock.DirectoryLock(str(w['locked'])).acquire())
+  w['holder_pid'] = os.getpid()
 
 
 # ----------------------------------------------------------------------------------------------
@@ -207,6 +290,9 @@ CASES = [
     ('gen_data-positional_argument', G, ['--dataset_dir={seq}', '--data_dir={out}', 'stray'],
      ['unexpected arguments', 'stray']),
     ('gen_data-missing_data_dir_flag', G, ['--dataset_dir={seq}'], ['--data_dir']),
+    ('gen_data-folder_name_lists_cannot_hold', G, ['--dataset_dir={seq_trailing_space}/',
+                                                   '--data_dir={out}', I],
+     ["'seq '", 'train.txt cannot list', 'rename the folder']),
     ('gen_data-missing_flagfile', G, ['--flagfile={flagfile_missing}'], ['{flagfile_missing}']),
     ('gen_data-negative_width', G, ['--dataset_dir={seq}', '--data_dir={out}',
                                     '--img_width=-5'], ['--img_width=-5']),
@@ -237,6 +323,11 @@ CASES = [
     ('gen_data-missing_depth_dir', G, ['--dataset_name=video', '--dataset_dir={video}',
                                        '--data_dir={out}', I, '--depth_dir={nope}'],
      ['--depth_dir={nope}']),
+    ('gen_data-data_dir_is_dataset_dir', G, ['--dataset_dir={nest}/seq', '--data_dir={nest}/seq',
+                                             I], ['--data_dir', '--dataset_dir', 'is the input']),
+    ('gen_data-data_dir_contains_dataset_dir', G, ['--dataset_dir={nest}/seq',
+                                                   '--data_dir={nest}', I],
+     ['--data_dir={nest}', '--dataset_dir', 'contains the input']),
 
     # gen_data/synthetic.py
     ('synthetic-unknown_flag', Y, ['--output_dir={out}', '--bogus_flag'], ['bogus_flag']),
@@ -298,8 +389,26 @@ CASES = [
                                  '--train_steps=-1'], ['train_steps=-1']),
     ('train-corrupt_strip', T, ['--data_dir={data_corrupt_strip}', '--checkpoint_dir={out}',
                                 *TINY], ['{corrupt_strip}'], TF),
+    ('train-pretrained_ckpt_is_a_saved_model', T, ['--data_dir={data}', '--checkpoint_dir={out}',
+                                                   '--pretrained_ckpt={saved_model}', *TINY],
+     ['--pretrained_ckpt={saved_model}', 'exported SavedModel', 'training checkpoint folder']),
+    ('train-pretrained_ckpt_is_saved_model_variables', T, [
+        '--data_dir={data}', '--checkpoint_dir={out}',
+        '--pretrained_ckpt={saved_model}/variables/variables', *TINY],
+     ['{saved_model} is an exported SavedModel', 'training checkpoint folder']),
     ('train-nan_cam_file', T, ['--data_dir={data_bad_cam}', '--checkpoint_dir={out}', *TINY],
      ['{bad_cam}'], TF),
+    ('train-checkpoint_dir_in_use', T, ['--data_dir={data}', '--checkpoint_dir={locked}', *TINY],
+     ['--checkpoint_dir={locked}', 'in use by another training', 'process {holder_pid}']),
+    ('train-config_json_disagrees_with_checkpoint', T, ['--data_dir={data}',
+                                                        '--checkpoint_dir={ckpt_resized_train}',
+                                                        *TINY],
+     ['{ckpt_resized_train}/config.json', 'img_height=64', 'img_height=32'], TF),
+    ('train-checkpoint_dir_is_data_dir', T, ['--data_dir={data}', '--checkpoint_dir={data}'],
+     ['--checkpoint_dir={data}', '--data_dir', 'is the input']),
+    ('train-checkpoint_dir_is_val_list', T, ['--data_dir={data}', '--val_list={test_list_copy}',
+                                             '--checkpoint_dir={test_list_copy}'],
+     ['--checkpoint_dir={test_list_copy}', '--val_list', 'is the input']),
 
     # vid2depth_indoor/export.py
     ('export-unknown_flag', E, ['--checkpoint_dir={ckpt}', '--bogus_flag=1'], ['bogus_flag']),
@@ -339,8 +448,27 @@ CASES = [
                                       '--batch_norm=bogus'], ['--batch_norm=bogus']),
     ('export-positional_argument', E, ['--checkpoint_dir={ckpt}', '--export_dir={out}', 'stray'],
      ['stray']),
+    ('export-export_dir_is_checkpoint_dir', E, ['--checkpoint_dir={ckpt}', '--export_dir={ckpt}',
+                                                '--overwrite'],
+     ['--export_dir={ckpt}', '--checkpoint_dir', 'is the input']),
+    ('export-overwrite_with_a_users_file', E, ['--checkpoint_dir={ckpt}',
+                                               '--export_dir={sm_notes}', '--overwrite'],
+     ['{sm_notes}', 'notes.txt']),
+    ('export-tflite_path_is_export_dir', E, ['--checkpoint_dir={ckpt}', '--export_dir={out}',
+                                             '--tflite_path={out}'],
+     ['--export_dir', '--tflite_path', 'the same path']),
+    ('export-float16_with_representative_data', E, [
+        '--checkpoint_dir={ckpt}', '--tflite_path={out}.tflite', '--tflite_quantization=float16',
+        '--representative_data={images}'],
+     ['--representative_data={images}', 'int8 only', '--tflite_quantization=float16']),
     ('export-no_checkpoint_in_folder', E, ['--checkpoint_dir={ckpt}', '--export_dir={out}'],
      ['{ckpt}', 'no checkpoint'], TF),
+    ('export-config_json_disagrees_with_checkpoint', E, ['--checkpoint_dir={ckpt_resized}',
+                                                         '--export_dir={out}'],
+     ['{ckpt_resized}/config.json', 'img_height=64', 'img_height=32', 'put back'], TF),
+    ('export-old_checkpoint_without_config_json', E, ['--checkpoint_dir={ckpt_old}',
+                                                      '--export_dir={out}'],
+     ['{ckpt_old}/config.json', 'stores no config', 'put back'], TF),
 
     # vid2depth_indoor/elwf_inference.py (the model folder is only checked to exist first)
     ('elwf-unknown_flag', L, ['--model_dirs={empty}', '--bogus_flag=1'], ['bogus_flag']),
@@ -392,6 +520,23 @@ CASES = [
     ('elwf-tflite_median', L, ['--model_dirs={empty}', '--tflite_path={out}/e.tflite',
                                '--filter=median'], ['MedianFilter2D', '--filter=max']),
     ('elwf-positional_argument', L, ['--model_dirs={empty}', 'stray'], ['stray']),
+    ('elwf-output_dir_is_input', L, ['--model_dirs={model_stub}', '--input={images}',
+                                     '--output_dir={images}'],
+     ['--output_dir={images}', '--input', 'is the input']),
+    ('elwf-output_dir_is_a_model_dir', L, ['--model_dirs={model_stub}', '--input={images}',
+                                           '--output_dir={model_stub}'],
+     ['--output_dir', '--model_dirs', 'is the input']),
+    ('elwf-export_dir_in_output_dir', L, ['--model_dirs={model_stub}', '--input={images}',
+                                          '--output_dir={out}', '--export_dir={out}/sm'],
+     ['--output_dir', '--export_dir', 'contains']),
+    ('elwf-overwrite_with_a_users_npy', L, ['--model_dirs={model_stub}', '--input={images}',
+                                            '--output_dir={user_preds}', '--filter=none',
+                                            '--overwrite'],
+     ['{user_preds}', 'precious.npy', 'did not write']),
+    ('elwf-float16_with_representative_data', L, [
+        '--model_dirs={empty}', '--tflite_path={out}.tflite', '--filter=none',
+        '--tflite_quantization=float16', '--representative_data={images}'],
+     ['--representative_data={images}', 'int8 only', '--tflite_quantization=float16']),
     ('elwf-missing_flagfile', L, ['--flagfile={flagfile_missing}'], ['{flagfile_missing}']),
     ('elwf-corrupt_saved_model', L, ['--model_dirs={pb_corrupt}', '--input={images}',
                                      '--output_dir={out}', '--filter=none'],
@@ -434,6 +579,18 @@ CASES = [
                                       '--combine=pp'], ['--combine=pp']),
     ('stream-positional_argument', S, ['--input={video}', '--model_dirs={empty}', 'stray'],
      ['stray']),
+    ('stream-output_video_is_input', S, ['--input={video_copy}', '--model_dirs={model_stub}',
+                                         '--output_video={video_copy}'],
+     ['--output_video={video_copy}', '--input', 'is the input']),
+    ('stream-output_video_in_arrays_dir', S, ['--input={video}', '--model_dirs={model_stub}',
+                                              '--arrays_dir={out}', '--output_video={out}/v.avi'],
+     ['--arrays_dir', '--output_video', 'contains']),
+    ('stream-overwrite_with_a_users_npy', S, ['--input={video}', '--model_dirs={model_stub}',
+                                              '--arrays_dir={stream_arrays}', '--overwrite'],
+     ['{stream_arrays}', 'precious.npy', 'did not write']),
+    ('stream-arrays_dir_of_elwf_predictions', S, ['--input={video}', '--model_dirs={model_stub}',
+                                                  '--arrays_dir={elwf_preds}', '--overwrite'],
+     ['{elwf_preds}', 'holds 4 elwf_inference output files']),
     ('stream-not_a_tflite_model', S, ['--input={video}', '--tflite_path={afile}'],
      ['{afile}', 'not a TensorFlow Lite model'], TF),
 
@@ -500,6 +657,22 @@ CASES = [
     ('evaluate-sequence_without_depth_list', V, ['--dataset_dir={empty}',
                                                  '--predictions={preds}'], ['{empty}/depth.txt']),
     ('evaluate-positional_argument', V, ['--test_list={test_list}', 'stray'], ['stray']),
+    ('evaluate-list_of_another_sequence', V, ['--test_list={test_list}',
+                                              '--dataset_dir={seq_other}',
+                                              '--predictions={preds}'],
+     ['{test_list}', 'frames are not in the sequence {seq_other}', 'made from {seq}']),
+    ('evaluate-predictions_of_another_sequence', V, ['--test_list={test_list}',
+                                                     '--predictions={preds_other}'],
+     ['preds_other: 0 of 6 frames evaluated', 'missing_prediction: 6', 'another sequence']),
+    ('evaluate-all_ground_truth_unreadable', V, ['--test_list={test_list}',
+                                                 '--dataset_dir={seq_truncated_depth}'],
+     ['0 of 6 frames evaluated', 'unreadable_ground_truth: 6']),
+    ('evaluate-csv_is_test_list', V, ['--test_list={test_list_copy}', '--predictions={preds}',
+                                      '--output_csv={test_list_copy}'],
+     ['--output_csv={test_list_copy}', '--test_list', 'is the input']),
+    ('evaluate-markdown_is_csv', V, ['--test_list={test_list}', '--predictions={preds}',
+                                     '--output_csv={out}.csv', '--markdown={out}.csv'],
+     ['--output_csv', '--markdown', 'the same path']),
 
     # vid2depth_indoor/predict_egomotion.py ({pb_stub} passes the checks made before loading)
     ('egomotion-unknown_flag', P, ['--model_dir={pb_stub}', '--bogus_flag=1'], ['bogus_flag']),
@@ -536,6 +709,13 @@ CASES = [
                                       '--output_dir={out}', '--img_height=-1'],
      ['--img_height=-1']),
     ('egomotion-positional_argument', P, ['--model_dir={pb_stub}', 'stray'], ['stray']),
+    ('egomotion-overwrite_with_a_users_npy', P, ['--model_dir={pb_stub}', '--dataset_dir={seq}',
+                                                 '--output_dir={ego_out}', '--overwrite'],
+     ['{ego_out}', 'precious.npy', 'did not write']),
+    ('egomotion-output_dir_is_dataset_dir', P, ['--model_dir={pb_stub}',
+                                                '--dataset_dir={nest}/seq',
+                                                '--output_dir={nest}/seq'],
+     ['--output_dir', '--dataset_dir', 'is the input']),
     ('egomotion-corrupt_saved_model', P, ['--model_dir={pb_corrupt}', '--dataset_dir={seq}',
                                           '--output_dir={out}'],
      ['{pb_corrupt}/saved_model.pb', 'corrupt'], TF),
@@ -554,6 +734,9 @@ CASES = [
                                     '--networks=all'], ['--networks=all']),
     ('import-positional_argument', M, ['--checkpoint={nope}', '--output_dir={out}', 'stray'],
      ['stray']),
+    ('import-output_dir_holds_checkpoint', M, ['--checkpoint={ckpt}/model-1',
+                                               '--output_dir={ckpt}'],
+     ['--output_dir={ckpt}', '--checkpoint', 'contains the input']),
     ('import-missing_checkpoint', M, ['--checkpoint={nope}/model-1', '--output_dir={out}'],
      ['{nope}/model-1', 'not a readable TF checkpoint'], TF),
     ('import-checkpoint_is_a_text_file', M, ['--checkpoint={afile}', '--output_dir={out}'],
@@ -627,10 +810,11 @@ def test_bad_input_is_one_line(case, world, results):
   assert NO_TENSORFLOW not in results[case_id].stderr, (case_id, results[case_id].stderr[-3000:])
   line = check_one_line_error(results[case_id], [_fill(f, world, case_id) for f in fragments])
   if _refused_before_tensorflow(case):  # No output was written at its output path (at
-    # most the settings record of a run that stopped early, which the next run replaces).
+    # most the settings and files records of a run that stopped early, which the next run
+    # replaces).
     target = _fill('{out}', world, case_id)
     written = [os.path.join(d, n) for d, _, names in os.walk(target) for n in names
-               if not n.endswith('.json')]
+               if not n.endswith(('.json', '.files'))]
     assert not written, (program, line, written)
 
 
@@ -684,6 +868,10 @@ SIGNATURE_CASES = [
         (1, 48, 64, 3), _tf().uint8)), 'uint8 [B, 32, 64, 3]'),
     ('raw_egomotion-wrong_width', lambda m: m.signature('egomotion')(image_stack=_tf().zeros(
         (1, 32, 80, 9), _tf().uint8)), '[B, 32, 64, 9]'),
+    ('raw_depth-no_batch_axis', lambda m: m.signature('depth')(image=_tf().zeros(
+        (32, 64, 3), _tf().uint8)), 'a batch axis is missing'),
+    ('raw_egomotion-no_batch_axis', lambda m: m.signature('egomotion')(image_stack=_tf().zeros(
+        (32, 64, 9), _tf().uint8)), 'a batch axis is missing'),
     ('raw_egomotion-int32', lambda m: m.signature('egomotion')(image_stack=_tf().zeros(
         (1, 32, 64, 9), _tf().int32)), 'uint8'),
 ]

@@ -85,6 +85,11 @@ def test_gen_data_other_size_is_refused_and_overwrite_leaves_no_stale_strips(
   assert {n: (data_dir / n).read_bytes() for n in before} == before  # Nothing was touched.
   assert len(_strips(data_dir, folder)) == first.num_train
 
+  # --overwrite deletes gen_data's own files only from a folder that holds nothing else.
+  with pytest.raises(GenDataError, match='notes.txt'):
+    _gen_data(synthetic_sequence, data_dir, 96, 48, sample_every=3, overwrite=True)
+  assert (data_dir / 'notes.txt').read_text() == 'mine\n'
+  os.rename(data_dir / 'notes.txt', tmp_path / 'notes.txt')
   second = _gen_data(synthetic_sequence, data_dir, 96, 48, sample_every=3, overwrite=True)
   listed = sorted(line.split()[1] for line in (data_dir / 'train.txt').read_text().splitlines())
   assert _strips(data_dir, folder) == listed and len(listed) == second.num_train
@@ -92,7 +97,6 @@ def test_gen_data_other_size_is_refused_and_overwrite_leaves_no_stale_strips(
   for frame_id in listed:
     with Image.open(data_dir / folder / f'{frame_id}.jpg') as strip:
       assert strip.size == (3 * 96, 48)
-  assert (data_dir / 'notes.txt').read_text() == 'mine\n'
   record = json.loads((data_dir / 'gen_data.json').read_text())
   assert record['settings']['img_width'] == 96 and record['complete'] is True
 
@@ -106,13 +110,17 @@ def test_gen_data_same_settings_rerun_still_writes(synthetic_sequence, tmp_path)
 
 
 def test_gen_data_output_without_a_record_is_refused(synthetic_sequence, tmp_path):
-  """Output of an older gen_data (no settings recorded) is not silently mixed either."""
+  """Files with gen_data's names but no record of gen_data writing them are not silently mixed
+  in, nor counted as gen_data's (so --overwrite does not delete them either)."""
   from gen_data.common import GenDataError  # pylint: disable=import-outside-toplevel
   data_dir = tmp_path / 'data'
   data_dir.mkdir()
   (data_dir / 'train.txt').write_text('seq 1.0\n')
-  with pytest.raises(GenDataError, match='no readable record'):
-    _gen_data(synthetic_sequence, data_dir, 64, 32, sample_every=2)
+  for overwrite in (False, True):
+    with pytest.raises(GenDataError, match='1 files that gen_data did not write'):
+      _gen_data(synthetic_sequence, data_dir, 64, 32, sample_every=2, overwrite=overwrite)
+  assert (data_dir / 'train.txt').read_text() == 'seq 1.0\n'
+
 
 
 def test_gen_data_path_under_a_file(synthetic_sequence, tmp_path):
@@ -151,6 +159,13 @@ def test_elwf_inference_into_other_settings_predictions_is_refused(member_dirs, 
                         '--filter=max', '--filter_size=3', '--max_frames=2', '--nopreview')
   assert_one_line_error(refused, str(out), 'filter', '--overwrite')
   assert {n: (out / n).read_bytes() for n in old} == old  # Not one file replaced.
+  overwrite = ('--filter=max', '--filter_size=3', '--max_frames=2', '--nopreview',
+               '--batch_size=2', '--overwrite')
+  refused = run_program('elwf_inference', models, f'--input={images}', f'--output_dir={out}',
+                        *overwrite)  # Its own files go only from a folder of nothing else.
+  assert_one_line_error(refused, str(out), 'notes.txt', '--overwrite')
+  assert {n: (out / n).read_bytes() for n in old} == old
+  os.rename(out / 'notes.txt', tmp_path / 'notes.txt')
 
   cleared = run_program('elwf_inference', models, f'--input={images}', f'--output_dir={out}',
                         '--filter=max', '--filter_size=3', '--max_frames=2', '--nopreview',
@@ -159,7 +174,7 @@ def test_elwf_inference_into_other_settings_predictions_is_refused(member_dirs, 
   assert sorted(n for n in os.listdir(out) if n.endswith('.npy')) == [
       'frame_0.npy', 'frame_1.npy']  # No old prediction mixed in.
   assert not (out / 'preview').exists()
-  assert (out / 'notes.txt').read_text() == 'mine\n'
+  assert (tmp_path / 'notes.txt').read_text() == 'mine\n'
   record = json.loads((out / 'elwf_inference.json').read_text())
   assert record['settings']['filter'] == 'max' and record['complete'] is True
 
@@ -257,10 +272,12 @@ def test_train_refuses_a_run_of_other_shapes_and_has_no_overwrite(tmp_path):
   # A config.json alone (a first run stopped before its first save, e.g. by the strip pre-scan)
   # protects nothing: the corrected rerun may start.
   train_lib.check_resume_config(other, str(run), log=lambda _: None)
+  # A checkpoint beside it is checked against the config it stores (tests/
+  # test_checkpoint_config.py); a damaged one is refused in one line, not resumed over.
   (run / 'model-1.index').write_bytes(b'')
   (run / 'checkpoint').write_text('model_checkpoint_path: "model-1"\n'
                                   'all_model_checkpoint_paths: "model-1"\n')
-  with pytest.raises(train_lib.TrainingError, match='img_width=64'):
+  with pytest.raises(train_lib.TrainingError, match='model-1: not a readable checkpoint'):
     train_lib.check_resume_config(other, str(run), log=lambda _: None)
   assert 'overwrite' not in config_lib.TrainConfig.__dataclass_fields__
 

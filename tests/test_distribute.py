@@ -153,8 +153,10 @@ def _train_cli(*args, env=None, **kwargs):
 
 
 def _loss_lines(output):
-  return [ln.split('|')[0] + '|' + ln.split('|')[2] for ln in output.splitlines()
-          if ln.startswith('step ')]
+  """'step N/M | loss ...' of each progress line, without the speed and ETA fields (the first
+  step's line has neither: its speed is not measured yet)."""
+  return ['|'.join(f for f in ln.split('|') if 'steps/s' not in f and 'ETA' not in f)
+          for ln in output.splitlines() if ln.startswith('step ')]
 
 
 def test_mirrored_training_validates_and_its_checkpoint_resumes_on_one_device(
@@ -188,7 +190,11 @@ def test_mirrored_training_validates_and_its_checkpoint_resumes_on_one_device(
   assert int(step.numpy()) == 2 and int(optimizer.iterations.numpy()) == 2
   stored = tf.train.load_checkpoint(path)
   again = tf.train.load_checkpoint(checkpoint.write(str(tmp_path / 'again')))
-  keys = [k for k in stored.get_variable_to_shape_map() if k.endswith('VARIABLE_VALUE')]
+  # The run's config is stored beside the weights (and not restored into: a resumed run stores
+  # its own).
+  assert config_lib.ExperimentConfig.from_dict(checkpoints.stored_config(path)) == experiment
+  keys = [k for k in stored.get_variable_to_shape_map() if k.endswith('VARIABLE_VALUE')
+          and not k.startswith(checkpoints.CONFIG_ATTRIBUTE + '/')]
   assert sum(k.startswith('optimizer/') for k in keys) >= 2 * len(model.trainable_variables)
   for key in keys:
     np.testing.assert_array_equal(again.get_tensor(key), stored.get_tensor(key), err_msg=key)

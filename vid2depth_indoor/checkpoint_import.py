@@ -524,7 +524,8 @@ def import_checkpoint(path: str, output_dir: str, img_height: int, img_width: in
                      name='global_step')
   # Model and step only: the original saved no optimizer state either. train.py fine-tunes
   # from here with --pretrained_ckpt=<output_dir> (fresh Adam moments, as vid2depth's resume).
-  checkpoint = tf.train.Checkpoint(model=model, step=step)
+  checkpoint = tf.train.Checkpoint(model=model, step=step, **{
+      checkpoints.CONFIG_ATTRIBUTE: checkpoints.config_variable(experiment)})
   manager = tf.train.CheckpointManager(checkpoint, output_dir, max_to_keep=1,
                                        checkpoint_name='model')
   checkpoint_path = manager.save(checkpoint_number=int(step.numpy()))

@@ -165,8 +165,10 @@ class GenDataConfig:
       frame, R from groundtruth.txt) or 'estimated' (R from the two images: SIFT, essential
       matrix); the removed rotations are written beside the strips (`<frame_id>_rot.txt`).
     overwrite: a --data_dir holding gen_data output made with other settings (its gen_data.json)
-      is refused unless this is set; then gen_data's own files there (lists, strips, video test
-      frames, gen_data.json) are deleted first; other files stay. Same settings: rewritten.
+      is refused unless this is set; then gen_data's own files there (those gen_data.files
+      lists: lists, strips, video test frames; and the records) are deleted first, and only
+      from a folder that holds nothing else (other files are refused, never deleted). Same
+      settings: rewritten.
   """
   dataset_name: str = 'tum'
   dataset_dir: str = ''

@@ -168,7 +168,11 @@ def distributed_dataset(strategy: tf.distribute.Strategy, data: config_lib.DataC
     seed = data.seed + 1000003 * context.input_pipeline_id
     return make_dataset(dataclasses.replace(data, seed=seed))
 
-  return strategy.distribute_datasets_from_function(dataset_fn)
+  # No per-replica prefetch buffer (the pipeline computes its batches ahead itself, see
+  # reader.make_dataset): tf.data's PrefetchDataset logs "SEVERE STARVATION" for every batch that
+  # waits there more than 10 s for a slow step.
+  return strategy.distribute_datasets_from_function(
+      dataset_fn, options=tf.distribute.InputOptions(experimental_per_replica_buffer_size=0))
 
 
 def first_local(strategy: tf.distribute.Strategy, value):

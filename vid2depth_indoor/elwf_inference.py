@@ -23,7 +23,9 @@ depth has no metric scale), clipped to 0..65535 (the count of clipped pixels is 
 --output_dir records the settings that made it in elwf_inference.json (models, input, ensemble
 and filter options): a rerun with the same settings rewrites its files; a folder of predictions
 made with other settings is refused (evaluate.py would score a mixture) unless --overwrite,
-which first deletes this program's files there (.npy, preview/, depth_png/, the record).
+which first deletes this program's files there (those elwf_inference.files lists: .npy,
+preview/, depth_png/; and the records), and only from a folder that holds nothing else. No
+output is one of the inputs (--model_dirs, --input) or holds one.
 
 --tflite_path (with --tflite_quantization, --representative_data as export.py's) also writes the
 pipeline as ONE TensorFlow Lite file with the same `depth` signature at batch 1, in stock TFLite
@@ -71,10 +73,10 @@ flags.DEFINE_string('output_dir', '', 'Where the prediction set goes (needed wit
 flags.DEFINE_string('export_dir', '', 'Also write the pipeline as one SavedModel here.')
 flags.DEFINE_bool('overwrite', False, 'Replace an existing SavedModel at --export_dir and an '
                   'existing --tflite_path, and delete the earlier predictions in --output_dir '
-                  '(its .npy, preview/ and depth_png/ files and elwf_inference.json; other files '
-                  'stay). Without it, an --output_dir whose elwf_inference.json records other '
-                  'settings (models, input, filter, ...) is refused; the same settings rewrite '
-                  'it.')
+                  '(the .npy, preview/ and depth_png/ files elwf_inference.files lists, and '
+                  'the records; refused while the folder holds any other file). Without it, '
+                  'an --output_dir whose elwf_inference.json records other settings (models, '
+                  'input, filter, ...) is refused; the same settings rewrite it.')
 flags.DEFINE_string('tflite_path', '', 'Also write the pipeline as ONE TensorFlow Lite file here '
                     '(--filter=max or none; settings in <file>.json).')
 flags.DEFINE_enum('tflite_quantization', 'none', ['none', 'float16', 'dynamic_range', 'int8'],
@@ -198,6 +200,10 @@ def write_outputs(frame: Frame, depth: np.ndarray, disparity: np.ndarray,
   from PIL import Image  # pylint: disable=import-outside-toplevel
   from vid2depth_indoor import ensemble  # pylint: disable=import-outside-toplevel
   output_dir = FLAGS.output_dir
+  output_dirs.record_files(  # Listed as this program's before they are written.
+      output_dir, RECORD_NAME, [frame.name + '.npy']
+      + ([os.path.join('preview', frame.name + '.png')] if options.preview else [])
+      + ([os.path.join('depth_png', frame.name + '.png')] if options.depth_png else []))
   np.save(os.path.join(output_dir, frame.name + '.npy'), depth.astype(np.float32))
   if options.preview:
     rgb = ensemble.colorize_disparity(disparity, lut, options.preview_percentile)
@@ -234,11 +240,37 @@ def output_settings(options: config_lib.EnsembleConfig) -> dict:
 
 
 def owned_files(output_dir: str, record) -> List[str]:
-  """This program's files in output_dir: `<name>.npy`, preview/*.png, depth_png/*.png."""
-  del record  # The file names do not depend on the settings.
-  return (output_dirs.files_matching(output_dir, '', ('.npy',))
-          + output_dirs.files_matching(output_dir, 'preview', ('.png',))
-          + output_dirs.files_matching(output_dir, 'depth_png', ('.png',)))
+  """This program's files in an output_dir written before files records existed
+  (output_dirs.py): `<name>.npy`, preview/<name>.png, depth_png/<name>.png for the frame names
+  of the input that the record names (a user's precious.npy is no frame's name, so never its
+  own); none if that input is gone. Since then, elwf_inference.files lists them."""
+  names = _recorded_frame_names(record)
+  if names is None:
+    return []
+  return [p for p in (output_dirs.files_matching(output_dir, '', ('.npy',))
+                      + output_dirs.files_matching(output_dir, 'preview', ('.png',))
+                      + output_dirs.files_matching(output_dir, 'depth_png', ('.png',)))
+          if os.path.splitext(os.path.basename(p))[0] in names]
+
+
+def _recorded_frame_names(record) -> Optional[set]:
+  """The output names of the input a record names (its frames), or None if unknown."""
+  settings = (record or {}).get('settings')
+  source = settings.get('input') if isinstance(settings, dict) else None
+  if not isinstance(source, str) or not os.path.exists(source):
+    return None
+  try:
+    if os.path.isdir(source):
+      return {os.path.splitext(os.path.basename(p))[0] for p in glob.glob(
+          os.path.join(source, '*')) if os.path.splitext(p)[1].lower() in IMAGE_EXTENSIONS}
+    if source.endswith('.txt'):
+      return {entry.timestamp for entry in format_lib.read_test_list(source)[1]}
+  except (format_lib.FormatError, OSError):
+    return None
+  frames = record.get('frames')  # A video: frames 000000, 000001, ... (the count if complete).
+  if isinstance(frames, int) and frames > 0:
+    return {f'{i:06d}' for i in range(frames)}
+  return None
 
 
 def ensemble_from_flags() -> config_lib.EnsembleConfig:
@@ -269,6 +301,14 @@ def main(argv):
   if options.combine == 'pp' and len(FLAGS.model_dirs) != 1:
     app_flags.fail(f'--combine=pp post-processes ONE model with its mirrored input; got '
                    f'{len(FLAGS.model_dirs)} --model_dirs (use --combine=mean for ELWF)')
+  try:  # No output is an input, holds one, or is another output (output_dirs.check_distinct).
+    output_dirs.check_distinct(
+        [('--output_dir', FLAGS.output_dir if FLAGS.input else ''),
+         ('--export_dir', FLAGS.export_dir), ('--tflite_path', FLAGS.tflite_path)],
+        [('--model_dirs', d) for d in FLAGS.model_dirs]
+        + [('--input', FLAGS.input), ('--representative_data', FLAGS.representative_data)])
+  except output_dirs.OutputDirError as e:
+    app_flags.fail(str(e))
   total, frames = 0, iter(())
   if FLAGS.input:
     try:
@@ -278,6 +318,11 @@ def main(argv):
                                      RECORD_NAME, output_settings(options), owned_files,
                                      FLAGS.overwrite)
     except (InputError, output_dirs.OutputDirError) as e:
+      app_flags.fail(str(e))
+  if FLAGS.export_dir:
+    try:  # Before TensorFlow and the predictions: a user's file beside a SavedModel is refused.
+      output_dirs.check_saved_model_dir(FLAGS.export_dir, FLAGS.overwrite)
+    except output_dirs.OutputDirError as e:
       app_flags.fail(str(e))
   if FLAGS.tflite_path:
     try:

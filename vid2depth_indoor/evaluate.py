@@ -48,6 +48,7 @@ import numpy as np
 from vid2depth_indoor import app_flags
 from vid2depth_indoor import config as config_lib
 from vid2depth_indoor import output_dirs
+from vid2depth_indoor.data import format as data_format
 from vid2depth_indoor.evaluation import depth as depth_eval
 from vid2depth_indoor.evaluation import egomotion as ego_eval
 from vid2depth_indoor.evaluation import egomotion_predictions as ego_io
@@ -129,6 +130,23 @@ def load_frames() -> Tuple[str, List[rgbd.EvalFrame], str]:
   app_flags.fail('no frames: give --test_list=<data_dir>/test.txt, --associations=<file> or '
                  '--dataset_dir=<TUM sequence>')
   return '', [], ''
+
+
+def check_outputs_against_frames(frames: List[rgbd.EvalFrame], sequence_dir: str) -> None:
+  """Refuses an --output_csv or --markdown that is one of the files the frames were read from
+  (a frame, a depth map, the sequence's lists): output_dirs.check_distinct, one line."""
+  source = ('--test_list' if FLAGS.test_list else
+            '--associations' if FLAGS.associations else '--dataset_dir')
+  inputs = [(f"{source}'s frame", path) for frame in frames
+            for path in (frame.rgb_path, frame.depth_path) if path]
+  if sequence_dir:
+    inputs += [(f"{source}'s sequence list", os.path.join(sequence_dir, name))
+               for name in ('rgb.txt', 'depth.txt', 'groundtruth.txt')]
+  try:
+    output_dirs.check_distinct(
+        [('--output_csv', FLAGS.output_csv), ('--markdown', FLAGS.markdown)], inputs)
+  except output_dirs.OutputDirError as e:
+    app_flags.fail(str(e))
 
 
 def read_egomotion_info(directory: str) -> Optional[Dict[str, Any]]:
@@ -214,6 +232,19 @@ def main(argv):
     config = config_from_flags()
   except config_lib.ConfigError as e:
     app_flags.fail(str(e))
+  test_list = FLAGS.test_list
+  if test_list and os.path.isdir(test_list):  # A gen_data folder: its test.txt is the input.
+    test_list = os.path.join(test_list, data_format.TEST_LIST_NAME)
+  try:  # No output is an input or the other output (output_dirs.check_distinct).
+    output_dirs.check_distinct(
+        [('--output_csv', FLAGS.output_csv), ('--markdown', FLAGS.markdown)],
+        [('--test_list', test_list), ('--associations', FLAGS.associations),
+         ('--dataset_dir', FLAGS.dataset_dir)]
+        + [('--predictions', entry.partition('=')[2] or entry) for entry in FLAGS.predictions]
+        + [('--egomotion_predictions', entry.partition('=')[2] or entry)
+           for entry in FLAGS.egomotion_predictions])
+  except output_dirs.OutputDirError as e:
+    app_flags.fail(str(e))
   for name in ('output_csv', 'markdown'):  # Checked before the work: no traceback at the end.
     if FLAGS[name].value:
       try:
@@ -228,6 +259,7 @@ def main(argv):
                    '--egomotion_predictions')
   try:
     description, frames, sequence_dir = load_frames()
+    check_outputs_against_frames(frames, sequence_dir)
     if not frames:  # A table of dashes and exit 0 would pass for an evaluation.
       app_flags.fail(f'{description}: no frames to evaluate (an empty test list?)')
     for name, path in sources.items():
@@ -289,6 +321,26 @@ def main(argv):
     with open(FLAGS.markdown, 'w') as f:
       f.write('\n\n'.join(markdown) + '\n')
     print(f'tables (Markdown): {FLAGS.markdown}')
+  # A method that scored no frame is a mistake (predictions of another sequence, ground truth
+  # that cannot be read), not a result: the tables above show it, the exit status says so.
+  # The baseline counts only where it is all that was asked for.
+  for summary in summaries:
+    if summary.frames_used == 0 and (summary.method in sources or
+                                     not (sources or ego_sources)):
+      app_flags.fail(zero_frames_message(summary, len(frames), description,
+                                         sources.get(summary.method)))
+
+
+def zero_frames_message(summary, num_frames: int, description: str,
+                        directory: Optional[str]) -> str:
+  """The one error line of a method that evaluated none of the frames: why, and the fix."""
+  reasons = ', '.join(f'{status}: {count}' for status, count in sorted(summary.skipped.items()))
+  line = f'{summary.method}: 0 of {num_frames} frames evaluated ({reasons})'
+  if set(summary.skipped) == {depth_eval.STATUS_MISSING_PREDICTION} and directory:
+    return (f'{line}: no file in {directory} is named <rgb timestamp>.npy after a frame of '
+            f'{description}; are they predictions of another sequence? Run elwf_inference.py '
+            '--input=<this test list> for predictions of these frames')
+  return f'{line}; --output_csv lists the reason of each frame'
 
 
 def run():

@@ -53,8 +53,9 @@ _EXPORT_FIELDS = ('batch_norm', 'fold_batch_norm', 'jit_compile')
 flags.DEFINE_string('checkpoint_dir', None, 'Checkpoint directory written by train.py (or by '
                     'import_vid2depth.py); its latest checkpoint is exported.')
 flags.DEFINE_string('export_dir', None, 'Folder for the SavedModel (must be absent or empty).')
-flags.DEFINE_bool('overwrite', False, 'Replace an existing SavedModel at --export_dir and an '
-                  'existing --tflite_path.')
+flags.DEFINE_bool('overwrite', False, 'Replace an existing SavedModel at --export_dir (refused '
+                  'while the folder holds anything beside the SavedModel) and an existing '
+                  '--tflite_path.')
 flags.DEFINE_string('tflite_path', None, 'Also (or, without --export_dir, only) write the depth '
                     'signature as a TensorFlow Lite file here (e.g. depth.tflite), with its '
                     'settings in <file>.json.')
@@ -80,6 +81,19 @@ def explicit_export_options() -> dict:
           if FLAGS[name].present}
 
 
+def early_config(checkpoint_dir: str):
+  """config.json of `checkpoint_dir`, or None where it is missing beside a checkpoint (the
+  config stored in the checkpoint is used then: export_lib.load_checkpoint checks config.json
+  against it either way); fail()s on an unreadable config.json or a folder with neither."""
+  if not os.path.lexists(os.path.join(checkpoint_dir, config_lib.CONFIG_FILENAME)) and (
+      os.path.isfile(os.path.join(checkpoint_dir, 'checkpoint'))):
+    return None
+  try:
+    return config_lib.load_config(checkpoint_dir)
+  except config_lib.ConfigError as e:
+    app_flags.fail(str(e))
+
+
 def main(argv):
   logging.set_verbosity(logging.WARNING)  # TensorFlow's INFO lines would bury the summary.
   app_flags.reject_extra_arguments(argv)
@@ -93,17 +107,22 @@ def main(argv):
     app_flags.fail(f'--checkpoint_dir={FLAGS.checkpoint_dir}: no such directory')
   if FLAGS.representative_frames < 1:
     app_flags.fail(f'--representative_frames={FLAGS.representative_frames} must be at least 1')
-  try:
-    experiment = config_lib.load_config(FLAGS.checkpoint_dir)  # Before TensorFlow: fails fast.
-  except config_lib.ConfigError as e:
+  try:  # No output is an input, holds one, or is the other output.
+    output_dirs.check_distinct(
+        [('--export_dir', FLAGS.export_dir or ''), ('--tflite_path', FLAGS.tflite_path or '')],
+        [('--checkpoint_dir', FLAGS.checkpoint_dir),
+         ('--representative_data', FLAGS.representative_data)])
+  except output_dirs.OutputDirError as e:
     app_flags.fail(str(e))
+  experiment = early_config(FLAGS.checkpoint_dir)  # Before TensorFlow: fails fast.
   if FLAGS.export_dir:
     try:  # Before TensorFlow, as the other refusals.
       output_dirs.check_saved_model_dir(FLAGS.export_dir, FLAGS.overwrite)
     except output_dirs.OutputDirError as e:
       app_flags.fail(str(e))
   if FLAGS.tflite_path:
-    precision = FLAGS.precision if FLAGS['precision'].present else experiment.export.precision
+    precision = FLAGS.precision if FLAGS['precision'].present else (
+        experiment or config_lib.ExperimentConfig()).export.precision
     tflite_checks = dict(tflite_path=FLAGS.tflite_path, quantization=FLAGS.tflite_quantization,
                          representative_data=FLAGS.representative_data, precision=precision,
                          overwrite=FLAGS.overwrite)
@@ -115,14 +134,17 @@ def main(argv):
       app_flags.fail(str(e))
   elif FLAGS['tflite_quantization'].present or FLAGS.representative_data:
     app_flags.fail('--tflite_quantization and --representative_data need --tflite_path')
-  cpu_path.choose('export', experiment.data.img_height * experiment.data.img_width)
+  cpu_path.choose('export', experiment and experiment.data.img_height * experiment.data.img_width)
   startup.import_tensorflow()  # Without Keras' optional scipy and matplotlib.
   # TensorFlow is imported only once the flags are known to be good: --help stays fast.
   from vid2depth_indoor import export_lib  # pylint: disable=import-outside-toplevel
   from vid2depth_indoor import tflite_export  # pylint: disable=import-outside-toplevel
   try:
+    had_config = experiment is not None
     model, experiment, export, path = export_lib.load_checkpoint(
-        FLAGS.checkpoint_dir, **explicit_export_options())
+        FLAGS.checkpoint_dir, log=print, **explicit_export_options())
+    if FLAGS.tflite_path and not had_config:  # The precision of the checkpoint's own config.
+      tflite_options.check_options(**dict(tflite_checks, precision=export.precision))
     print(f'exporting {path} ({experiment.data.img_width}x{experiment.data.img_height}, '
           f'seq_length {experiment.data.seq_length}) with batch_norm={export.batch_norm}, '
           f'precision={export.precision}, fold_batch_norm={export.fold_batch_norm}, '

@@ -87,7 +87,17 @@ def check_image_tensor(image: tf.Tensor, height: int, width: int, channels: int,
     uint8 [B, height, width, channels], the same tensor.
   """
   expected = f'uint8 [B, {height}, {width}, {channels}]'
-  size = tf.shape(image)[1:3]
+  # The rank first: a single [H, W, C] frame does reach a loaded signature, and its H, W would
+  # read as [W, C]. Counted through tf.where, whose output size depends on the data, since
+  # tf.rank and tf.size of the shape are folded to the signature's static rank 4 (by the
+  # tracer, then by Grappler).
+  rank = tf.shape(tf.where(tf.shape(image) >= 0), out_type=tf.int32)[0]
+  rank_check = tf.debugging.assert_equal(
+      rank, tf.constant(4, tf.int32),
+      message=(f'{signature}: image must be {expected}, rank 4; a batch axis is missing where '
+               f'a single [H, W, {channels}] frame is passed: add it (image[None]). Got rank'))
+  with tf.control_dependencies([rank_check]):
+    size = tf.shape(tf.identity(image))[1:3]
   check = tf.debugging.assert_equal(
       size, tf.constant([height, width], tf.int32),
       message=(f'{signature}: image must be {expected} (the size the model was trained at); '
@@ -511,17 +521,21 @@ def export_checkpoint(checkpoint_dir: str, export_dir: str,
   return export_saved_model(model, experiment, export_dir, export=export, overwrite=overwrite)
 
 
-def load_checkpoint(checkpoint_dir: str, **options) -> tuple:
+def load_checkpoint(checkpoint_dir: str, log: Optional[Callable[[str], None]] = None,
+                    **options) -> tuple:
   """(model, experiment, export options, checkpoint path) of a checkpoint directory.
 
   Options left as None (batch_norm, precision, fold_batch_norm, jit_compile) come from the
-  checkpoint's config.json `export` section.
+  checkpoint's config.json `export` section. The config is checkpoints.checkpoint_experiment's
+  (config.json checked against the config stored in the checkpoint, or the stored one where
+  config.json is missing); `log` gets its notes.
 
   Raises:
-    ExportError: no usable checkpoint or bad options.
+    ExportError: no usable checkpoint or config, a config.json that disagrees with the
+      checkpoint, or bad options.
   """
   try:
-    model, experiment, path = checkpoints.load_trained_model(checkpoint_dir)
+    model, experiment, path = checkpoints.load_trained_model(checkpoint_dir, log=log)
   except checkpoints.TrainingError as e:  # The same class as train_lib.TrainingError.
     raise ExportError(str(e)) from e
   bad = checkpoints.first_non_finite_variable(model.variables)

@@ -27,6 +27,7 @@ from absl import flags
 
 from vid2depth_indoor import app_flags
 from vid2depth_indoor import config as config_lib
+from vid2depth_indoor import output_dirs
 from vid2depth_indoor import startup
 
 FLAGS = flags.FLAGS
@@ -55,6 +56,11 @@ def main(argv):
   for name, example in (('checkpoint', '.../model-199160'), ('output_dir', '/path/to/new_dir')):
     if not getattr(options, name):
       app_flags.fail(f'--{name} is required (e.g. --{name}={example})')
+  try:  # The new checkpoint never goes over or beside the original's files.
+    output_dirs.check_distinct([('--output_dir', options.output_dir)],
+                               [('--checkpoint', options.checkpoint)])
+  except output_dirs.OutputDirError as e:
+    app_flags.fail(str(e))
   # TensorFlow is imported only once the flags are known to be good: --help stays fast.
   startup.import_tensorflow()  # Without Keras' optional scipy and matplotlib.
   from vid2depth_indoor import checkpoint_import  # pylint: disable=import-outside-toplevel

@@ -38,6 +38,7 @@ from absl import logging
 
 from vid2depth_indoor import app_flags
 from vid2depth_indoor import config as config_lib
+from vid2depth_indoor import output_dirs
 from vid2depth_indoor import startup
 from vid2depth_indoor.evaluation import egomotion_predictions as ego_io
 
@@ -57,8 +58,10 @@ flags.DEFINE_integer('img_width', 0, 'Only for a SavedModel without a config ass
 flags.DEFINE_integer('batch_size', config_lib.field_default(config_lib.EnsembleConfig,
                                                             'batch_size'),
                      'Snippets per call of the egomotion signature.')
-flags.DEFINE_bool('overwrite', False, 'Delete the .npy files and egomotion.json already in '
-                  '--output_dir first (without it, a non-empty prediction folder is an error).')
+flags.DEFINE_bool('overwrite', False, 'Delete the .npy files this program wrote in --output_dir '
+                  '(egomotion.files lists them) and egomotion.json first; refused while the '
+                  'folder holds any other file (without it, a folder of its predictions is an '
+                  'error).')
 
 
 def main(argv):
@@ -81,9 +84,13 @@ def main(argv):
       app_flags.fail(f'--{name}={FLAGS[name].value}: give 0 (the model\'s) or a valid size')
   try:
     # Before TensorFlow: a wrong folder fails fast.
+    output_dirs.check_distinct([('--output_dir', FLAGS.output_dir)],
+                               [('--model_dir', FLAGS.model_dir),
+                                ('--dataset_dir', FLAGS.dataset_dir)])
     frames = ego_io.load_sequence(FLAGS.dataset_dir)
-    if ego_io.existing_predictions(FLAGS.output_dir) and not FLAGS.overwrite:
-      ego_io.prepare_output_dir(FLAGS.output_dir, overwrite=False)  # Raises, naming the fix.
+    ego_io.check_output_dir(FLAGS.output_dir, FLAGS.overwrite)  # Raises, naming the fix.
+  except output_dirs.OutputDirError as e:
+    app_flags.fail(str(e))
   except ego_io.PredictionError as e:
     app_flags.fail(str(e))
   print(f'{FLAGS.dataset_dir}: {len(frames)} frames (rgb.txt order), '

@@ -21,9 +21,11 @@ Outputs: --output_video, a video of (2 W) x H frames at model resolution (input 
 colour-mapped over its 95th percentile, --colormap); --arrays_dir, `<frame index %06d>.npy`
 float32 depth [H, W], with stream.json recording the settings (a rerun of a video file with the
 same settings rewrites it; other settings, or earlier arrays of a camera, are refused unless
---overwrite, which deletes this program's .npy files there first). The program prints frames/s
-(overall and sustained after the first batch), the model's time per batch, and the latency from
-capture to written output.
+--overwrite, which deletes this program's .npy files there first: those stream.files lists, and
+only from a folder that holds nothing else; another program's files there, or a user's .npy,
+are refused). No output is one of the inputs (--input, the models) or the other output. The
+program prints frames/s (overall and sustained after the first batch), the model's time per
+batch, and the latency from capture to written output.
 
 With --tflite_path the model is a TensorFlow Lite file run by tflite_runner.py's interpreter
 (num_threads = --threads, XNNPACK its default delegate for float models); it takes one frame
@@ -40,6 +42,7 @@ if __package__ in (None, ''):
 import dataclasses
 import math
 import queue
+import re
 import threading
 import time
 from typing import Callable, List, Optional
@@ -75,8 +78,9 @@ flags.DEFINE_string('arrays_dir', '', 'Write each frame\'s float32 depth [H, W] 
 flags.DEFINE_integer('max_frames', 0, 'Stop after this many frames (0: until the stream ends; '
                      'a camera runs until Ctrl-C).')
 flags.DEFINE_float('fps', 0.0, 'Frame rate of --output_video (0: the input\'s, else 30).')
-flags.DEFINE_bool('overwrite', False, 'Delete the earlier arrays in --arrays_dir first (its .npy '
-                  'files and stream.json; other files stay). Without it, an --arrays_dir whose '
+flags.DEFINE_bool('overwrite', False, 'Delete the earlier arrays in --arrays_dir first (the .npy '
+                  'files stream.files lists, and the records; refused while the folder holds any '
+                  'other file). Without it, an --arrays_dir whose '
                   'stream.json records other settings (input, model, filter, ...), or any earlier '
                   'arrays of a camera, is refused; a video file with the same settings rewrites '
                   'it.')
@@ -105,16 +109,31 @@ def arrays_settings(options: config_lib.EnsembleConfig) -> dict:
   return settings
 
 
+def legacy_arrays(arrays_dir: str, record) -> List[str]:
+  """The arrays of an --arrays_dir written before files records existed (output_dirs.py):
+  `<frame index %06d>.npy` only, so a user's precious.npy is never one of them. Since then,
+  stream.files lists this program's files."""
+  del record  # The names do not depend on the settings.
+  return [p for p in output_dirs.files_matching(arrays_dir, '', ('.npy',))
+          if re.fullmatch(r'\d{6}\.npy', os.path.basename(p))]
+
+
 def prepare_outputs(options: config_lib.EnsembleConfig) -> None:
   """Checks --output_video's path and prepares --arrays_dir (output_dirs.py); StreamError."""
   try:
+    # No output is an input, holds one, or is the other output.
+    output_dirs.check_distinct(
+        [('--output_video', FLAGS.output_video), ('--arrays_dir', FLAGS.arrays_dir)],
+        [('--input', '' if FLAGS.input.isdigit() else FLAGS.input),
+         ('--pipeline_dir', FLAGS.pipeline_dir), ('--tflite_path', FLAGS.tflite_path)]
+        + [('--model_dirs', d) for d in FLAGS.model_dirs])
     if FLAGS.output_video:
       output_dirs.check_output_file(FLAGS.output_video, '--output_video')
     if not FLAGS.arrays_dir:
       return
-    owned = lambda d, record: output_dirs.files_matching(d, '', ('.npy',))
-    if FLAGS.input.isdigit() and not FLAGS.overwrite and os.path.isdir(FLAGS.arrays_dir) and \
-        owned(FLAGS.arrays_dir, None):
+    owned = legacy_arrays
+    if FLAGS.input.isdigit() and not FLAGS.overwrite and output_dirs.folder_contents(
+        FLAGS.arrays_dir, 'stream', RECORD_NAME, owned).own:
       # A camera's frames differ on every run, whatever the settings: never mix two runs.
       raise StreamError(f'--arrays_dir={FLAGS.arrays_dir} holds the arrays of an earlier run and '
                         'a camera stream cannot resume one; pass --overwrite to delete them (only '
@@ -240,6 +259,7 @@ class Writer(threading.Thread):
             panel = np.concatenate([item.image, colour], axis=1)
             self.video.write(cv2.cvtColor(panel, cv2.COLOR_RGB2BGR))
           if self.arrays_dir:
+            output_dirs.record_files(self.arrays_dir, RECORD_NAME, [f'{item.index:06d}.npy'])
             np.save(os.path.join(self.arrays_dir, f'{item.index:06d}.npy'),
                     depth[i].astype(np.float32))
           now = time.perf_counter()

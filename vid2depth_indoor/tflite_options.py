@@ -39,6 +39,11 @@ def check_options(tflite_path: str, quantization: str, representative_data: str 
   if quantization == 'int8' and not representative_data:
     raise TFLiteExportError('--tflite_quantization=int8 needs --representative_data (a folder of '
                             'images or a gen_data test.txt) to calibrate the activations')
+  if representative_data and quantization != 'int8':  # It would be ignored without a word.
+    raise TFLiteExportError(f'--representative_data={representative_data} calibrates '
+                            'activations for --tflite_quantization=int8 only; '
+                            f'--tflite_quantization={quantization} uses no data: drop '
+                            '--representative_data, or pass --tflite_quantization=int8')
   if representative_data and not os.path.exists(representative_data):
     raise TFLiteExportError(f'--representative_data={representative_data}: no such file or '
                             'folder')

@@ -26,6 +26,8 @@ from absl import logging as absl_logging
 from vid2depth_indoor import app_flags
 from vid2depth_indoor import config as config_lib
 from vid2depth_indoor import cpu_path
+from vid2depth_indoor import output_dirs
+from vid2depth_indoor import run_lock
 from vid2depth_indoor import startup
 from vid2depth_indoor.data import train_list
 
@@ -48,6 +50,37 @@ def experiment_from_flags() -> config_lib.ExperimentConfig:
   loss = app_flags.section_from_flags(config_lib.LossConfig)
   train = app_flags.section_from_flags(config_lib.TrainConfig)
   return config_lib.ExperimentConfig(data=data, model=model, loss=loss, train=train)
+
+
+def saved_model_dir(path: str) -> str:
+  """The SavedModel folder that `path` is or lies in (its variables/ prefix), else ''."""
+  if not path:
+    return ''
+  folder = os.path.abspath(path if os.path.isdir(path) else os.path.dirname(path) or '.')
+  candidates = [folder]
+  if os.path.basename(folder) == 'variables':  # <SavedModel>/variables/variables
+    candidates.append(os.path.dirname(folder))
+  for candidate in candidates:
+    if any(os.path.isfile(os.path.join(candidate, name))
+           for name in ('saved_model.pb', 'saved_model.pbtxt')):
+      return candidate
+  return ''
+
+
+def lock_checkpoint_dir(experiment: config_lib.ExperimentConfig) -> run_lock.DirectoryLock:
+  """Creates --checkpoint_dir and locks it for this run (run_lock.py), or fail()s in one line
+  naming the training that holds it. Under multi_worker_mirrored the lock is train_lib's: only
+  the chief takes it, and which task is the chief is known once TensorFlow has read TF_CONFIG.
+  """
+  lock = run_lock.DirectoryLock(experiment.train.checkpoint_dir, '--checkpoint_dir', print)
+  if experiment.train.distribution_strategy == 'multi_worker_mirrored':
+    return lock
+  try:
+    output_dirs.make_dir(experiment.train.checkpoint_dir, '--checkpoint_dir')
+    lock.acquire()
+  except (output_dirs.OutputDirError, run_lock.LockError) as e:
+    app_flags.fail(str(e))
+  return lock
 
 
 def _interrupt(signum, frame):  # pylint: disable=unused-argument
@@ -73,11 +106,25 @@ def main(argv):
     experiment = experiment_from_flags()
   except config_lib.ConfigError as e:
     app_flags.fail(str(e))
+  try:  # The checkpoints never go over or among the inputs.
+    output_dirs.check_distinct([('--checkpoint_dir', experiment.train.checkpoint_dir)],
+                               [('--data_dir', experiment.data.data_dir),
+                                ('--pretrained_ckpt', experiment.train.pretrained_ckpt),
+                                ('--val_list', experiment.train.val_list)])
+  except output_dirs.OutputDirError as e:
+    app_flags.fail(str(e))
   try:  # A wrong --data_dir or image size before TensorFlow's start-up (seconds).
     train_list.check_start(experiment.data)
   except train_list.DataError as e:
     app_flags.fail(str(e))
+  saved_model = saved_model_dir(experiment.train.pretrained_ckpt)
+  if saved_model:
+    app_flags.fail(f'--pretrained_ckpt={experiment.train.pretrained_ckpt}: {saved_model} is '
+                   'an exported SavedModel (export.py), not a training checkpoint; pass the '
+                   'training checkpoint folder it was exported from (train.py\'s '
+                   '--checkpoint_dir, holding model-<step> files)')
   cpu_path.choose('train', experiment.data.img_height * experiment.data.img_width)
+  lock = lock_checkpoint_dir(experiment)  # Before TensorFlow: a second training stops at once.
   startup.import_tensorflow()  # Without Keras' optional scipy and matplotlib.
   if not FLAGS['verbosity'].present:  # TensorFlow's INFO lines (a saver's timings, every
     absl_logging.set_verbosity(absl_logging.WARNING)  # all-reduce under tf.distribute): -v 0.
@@ -86,7 +133,10 @@ def main(argv):
   signal.signal(signal.SIGTERM, _interrupt)  # kill, Slurm, docker stop: save as Ctrl-C does.
   signal.signal(signal.SIGINT, _interrupt)
   try:
-    result = train_lib.train(experiment)
+    try:
+      result = train_lib.train(experiment)  # Nests in `lock` (train_lib takes it otherwise).
+    finally:  # Before the exits below, which skip the interpreter's clean-up.
+      lock.release()
   except train_lib.TrainingError as e:
     app_flags.fail_at_once(str(e))
   except KeyboardInterrupt:  # train_lib saved (or had nothing to save) before re-raising.

@@ -31,6 +31,7 @@ from vid2depth_indoor import config as config_lib
 from vid2depth_indoor import distribute
 from vid2depth_indoor import model as model_lib
 from vid2depth_indoor import output_dirs
+from vid2depth_indoor import run_lock
 from vid2depth_indoor import validation
 from vid2depth_indoor.data import reader
 from vid2depth_indoor.networks import conv_backward
@@ -49,9 +50,8 @@ train.py ends such a process with app_flags.exit_at_once, so they are never dest
 
 LogFn = Callable[[str], None]
 
-# Config fields that fix the shapes of the variables: a resumed run must agree on them.
-_SHAPE_FIELDS = (('data', 'img_height'), ('data', 'img_width'), ('data', 'seq_length'),
-                 ('model', 'legacy_mode'))
+# Config fields that fix what the weights are: a resumed run must agree on them.
+_SHAPE_FIELDS = checkpoints.WEIGHT_FIELDS
 
 
 # Defined in checkpoints.py (load_trained_model raises it); train() raises it too, and train.py
@@ -99,29 +99,64 @@ def check_icp_available(experiment: config_lib.ExperimentConfig) -> None:
 
 def check_resume_config(experiment: config_lib.ExperimentConfig, checkpoint_dir: str,
                         log: LogFn) -> None:
-  """Refuses to resume a run whose saved config has differently shaped networks.
+  """Refuses to resume a run whose weights need other settings than this run's.
+
+  The reference is the config stored in the latest checkpoint (checkpoints.config_variable);
+  a config.json that disagrees with it is refused (edited, or another run's), and a missing one
+  is written again from this run's config once it agrees with the checkpoint. A checkpoint
+  that stores no config (written before they did) is checked against config.json, and refused
+  where that is missing or unreadable too: nothing would tell its image size.
 
   A config.json with no checkpoint beside it (a first run that stopped before its first save,
   e.g. on strips of another size) protects nothing: it is rewritten.
   """
+  latest = tf.train.latest_checkpoint(checkpoint_dir)
+  if latest is None:
+    return
   path = os.path.join(checkpoint_dir, config_lib.CONFIG_FILENAME)
-  if not os.path.exists(path) or tf.train.latest_checkpoint(checkpoint_dir) is None:
-    return
-  try:
-    with open(path) as f:
-      saved = json.load(f)
-  except ValueError:
-    log(f'warning: {path} is unreadable; it will be rewritten')
-    return
+  saved = None
+  if os.path.lexists(path):
+    try:
+      with open(path) as f:
+        saved = json.load(f)
+      if not isinstance(saved, dict):
+        raise ValueError('not a JSON object')
+    except (OSError, ValueError) as e:
+      log(f'warning: {path} is unreadable ({e}); it will be rewritten')
+      saved = None
+  stored = checkpoints.stored_config(latest)
+  if stored is not None:
+    if saved is not None:
+      differences = checkpoints.weight_field_differences(saved, stored)
+      if differences:
+        raise TrainingError(checkpoints.config_json_disagreement(
+            path, latest, differences,
+            'put back the config.json written with it, or delete it (train.py writes it again '
+            'from the checkpoint\'s config)'))
+    else:
+      log(f'note: {checkpoint_dir} has no readable {config_lib.CONFIG_FILENAME}; this run is '
+          f'checked against the config stored in {latest} and writes it again')
+    reference, source = stored, f'the config stored in {latest}'
+  elif saved is not None:
+    log(f'note: {latest} stores no config (written before checkpoints stored theirs); this run '
+        f'is checked against {path}')
+    reference, source = saved, path
+  else:
+    raise TrainingError(
+        f'{path}: missing or unreadable, and {latest} stores no config (it was written before '
+        'checkpoints stored theirs): the image size its weights were trained at is unknown; '
+        'put back the config.json written with it, or use another --checkpoint_dir')
   new = experiment.to_dict()
-  for section, name in _SHAPE_FIELDS:
-    old_value = saved.get(section, {}).get(name)
-    if old_value is not None and old_value != new[section][name]:
-      raise TrainingError(
-          f'{checkpoint_dir} holds a run with {name}={old_value}, but this run has '
-          f'{name}={new[section][name]}; use another --checkpoint_dir or the same {name}')
+  differences = checkpoints.weight_field_differences(new, reference)
+  if differences:
+    names = ', '.join(d[0] for d in differences)
+    raise TrainingError(
+        f'{checkpoint_dir} holds a run with {checkpoints.describe_values(differences, 2)} '
+        f'({source}), but this run has {checkpoints.describe_values(differences, 1)}; use '
+        f'another --checkpoint_dir or the same {names}')
   changed = sorted(f'{s}.{k}' for s in new for k in new[s]
-                   if s in saved and k in saved[s] and saved[s][k] != new[s][k])
+                   if s in reference and isinstance(reference[s], dict) and k in reference[s]
+                   and reference[s][k] != new[s][k])
   if changed:
     log(f'note: config differs from the saved run in {", ".join(changed)}; '
         'config.json is rewritten with this run\'s values')
@@ -151,12 +186,16 @@ def _normalise_for_image(x: tf.Tensor) -> tf.Tensor:
 
 def write_summaries(writer, step: int, terms: Dict[str, float], maps: Dict[str, tf.Tensor],
                     outputs: model_lib.ModelOutput, image_stack: tf.Tensor,
-                    steps_per_second: float, max_images: int = 2) -> None:
-  """Scalars for every loss term; disparity, warp and mask images; ego-motion histograms."""
+                    steps_per_second: Optional[float], max_images: int = 2) -> None:
+  """Scalars for every loss term; disparity, warp and mask images; ego-motion histograms.
+
+  steps_per_second is None before the speed is measured (a run's first step): no speed scalar.
+  """
   with writer.as_default(step=step):
     for name, value in terms.items():
       tf.summary.scalar(f'loss/{name}', value)
-    tf.summary.scalar('speed/steps_per_second', steps_per_second)
+    if steps_per_second is not None:
+      tf.summary.scalar('speed/steps_per_second', steps_per_second)
     seq_length = len(outputs.disparities)
     for i in range(seq_length):
       tf.summary.image(f'input/frame{i}', image_stack[:max_images, ..., 3 * i:3 * i + 3],
@@ -180,8 +219,14 @@ def write_summaries(writer, step: int, terms: Dict[str, float], maps: Dict[str, 
   writer.flush()
 
 
-def make_checkpoint(model: model_lib.Vid2DepthModel, optimizer, step: tf.Variable):
-  return tf.train.Checkpoint(model=model, optimizer=optimizer, step=step)
+def make_checkpoint(model: model_lib.Vid2DepthModel, optimizer, step: tf.Variable,
+                    config: Optional[tf.Variable] = None):
+  """The training checkpoint; with `config` (checkpoints.config_variable) it stores the run's
+  config beside the weights, in the same atomic save (restore without it: never restored)."""
+  if config is None:
+    return tf.train.Checkpoint(model=model, optimizer=optimizer, step=step)
+  return tf.train.Checkpoint(model=model, optimizer=optimizer, step=step,
+                             **{checkpoints.CONFIG_ATTRIBUTE: config})
 
 
 def save_finite(manager: tf.train.CheckpointManager, checkpoint_number: int, model, optimizer,
@@ -382,11 +427,32 @@ def train(experiment: config_lib.ExperimentConfig, log: LogFn = print,
   except distribute.DistributionError as e:
     raise TrainingError(str(e)) from None
   chief = distribute.is_chief(strategy)
-  replicas = strategy.num_replicas_in_sync
   try:
     output_dirs.make_dir(checkpoint_dir, '--checkpoint_dir')  # e.g. under a file: one line
   except output_dirs.OutputDirError as e:
     raise TrainingError(str(e)) from None
+  # One training per checkpoint directory, held until train() returns or raises (the kernel
+  # drops it if the process dies). Only the chief writes there, so only the chief locks it.
+  lock = run_lock.DirectoryLock(checkpoint_dir, '--checkpoint_dir', log)
+  if chief:
+    try:
+      lock.acquire()
+    except run_lock.LockError as e:
+      raise TrainingError(str(e)) from None
+  try:
+    return _train_in_locked_dir(experiment, log, max_steps_this_run, strategy, started)
+  finally:
+    lock.release()
+
+
+def _train_in_locked_dir(experiment: config_lib.ExperimentConfig, log: LogFn,
+                         max_steps_this_run: Optional[int], strategy, started: float
+                         ) -> TrainResult:
+  """train() once the strategy is set up and the checkpoint directory is locked."""
+  t = experiment.train
+  checkpoint_dir = t.checkpoint_dir
+  chief = distribute.is_chief(strategy)
+  replicas = strategy.num_replicas_in_sync
   check_icp_available(experiment)
   try:
     steps_per_epoch = reader.steps_per_epoch(distribute.global_data_config(experiment.data,
@@ -424,8 +490,9 @@ def train(experiment: config_lib.ExperimentConfig, log: LogFn = print,
     step = tf.Variable(0, dtype=tf.int64, trainable=False, name='global_step')
   checkpoint = make_checkpoint(model, optimizer, step)
   save_dir = distribute.checkpoint_dir_for(strategy, checkpoint_dir)
-  manager = tf.train.CheckpointManager(checkpoint, save_dir, max_to_keep=t.keep_checkpoints,
-                                       checkpoint_name='model')
+  manager = tf.train.CheckpointManager(
+      make_checkpoint(model, optimizer, step, checkpoints.config_variable(experiment)), save_dir,
+      max_to_keep=t.keep_checkpoints, checkpoint_name='model')
   resume_from = tf.train.latest_checkpoint(checkpoint_dir)  # Every worker reads the chief's.
   if resume_from:
     restore_for_resume(checkpoint, model, resume_from, log)
@@ -525,13 +592,15 @@ def train(experiment: config_lib.ExperimentConfig, log: LogFn = print,
         timed_steps += 1
         rate = timed_steps / max(time.perf_counter() - timer_start, 1e-9)
       if current % t.summary_freq == 0 or current == start_step + 1 or current == stop_at:
-        eta = (stop_at - current) / rate if rate > 0 else float('nan')
         detail = ' '.join(f'{k} {v:.4f}' for k, v in values.items() if k != 'total')
-        log(f'step {current}/{goal} | {rate:.2f} steps/s | loss {values["total"]:.4f} '
-            f'({detail}) | ETA {_format_eta(eta)}')
+        speed = eta = ''
+        if math.isfinite(rate):  # Measured from the second step of a run on (see above).
+          speed = f' | {rate:.2f} steps/s'
+          eta = f' | ETA {_format_eta((stop_at - current) / rate if rate > 0 else math.inf)}'
+        log(f'step {current}/{goal}{speed} | loss {values["total"]:.4f} ({detail}){eta}')
         write_summaries(writer, current, values, maps, outputs,
                         distribute.first_local(strategy, batch['image_stack']),
-                        rate if math.isfinite(rate) else 0.0)
+                        rate if math.isfinite(rate) else None)
       if validator is not None and validator.due(current, stop_at):
         try:
           validator.validate(current)

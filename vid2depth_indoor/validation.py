@@ -31,6 +31,7 @@ from typing import Callable, Dict, List, Optional, Sequence
 import numpy as np
 import tensorflow as tf
 
+from vid2depth_indoor import checkpoints
 from vid2depth_indoor import config as config_lib
 from vid2depth_indoor.data import format as data_format
 from vid2depth_indoor.evaluation import depth as depth_eval
@@ -249,9 +250,10 @@ class Validator:
     self.history_path = os.path.join(checkpoint_dir, HISTORY_FILENAME)
     self.curve_path = os.path.join(checkpoint_dir, CURVE_FILENAME)
     self._warned_no_matplotlib = False
-    self._best_manager = tf.train.CheckpointManager(
-        tf.train.Checkpoint(model=model, step=step), self.best_dir, max_to_keep=1,
-        checkpoint_name='model')
+    self._best_manager = tf.train.CheckpointManager(  # The config beside the weights too.
+        tf.train.Checkpoint(model=model, step=step, **{
+            checkpoints.CONFIG_ATTRIBUTE: checkpoints.config_variable(experiment)}),
+        self.best_dir, max_to_keep=1, checkpoint_name='model')
 
     frames = validation_set.frames
     # The constant is scored on the frames the model can be scored on: those with an image.

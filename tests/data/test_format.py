@@ -134,3 +134,34 @@ def test_depth_png_check(tmp_path):
   assert data_format.check_depth_png(str(tmp_path / 'd16.png')) is None
   assert data_format.check_depth_png(str(tmp_path / 'd8.png')).startswith('not a 16-bit')
   assert data_format.read_depth_png(str(tmp_path / 'd16.png'), 5000.0)[0, 0] == 1.0
+
+
+def test_split_list_folder_names_with_spaces_round_trip(tmp_path):
+  # A sequence folder named as users name them: the frame id is the line's last field.
+  for name in ('sp ace é', 'seq'):
+    (tmp_path / name).mkdir()
+  entries = [('sp ace é', '1000.066667'), ('sp ace é', '1000.1_s2'), ('seq', '2.5')]
+  path = str(tmp_path / 'train.txt')
+  data_format.write_split_list(path, entries)
+  with open(path, encoding='utf-8') as f:
+    assert f.read() == 'sp ace é 1000.066667\nsp ace é 1000.1_s2\nseq 2.5\n'
+  assert data_format.read_split_list(path) == entries
+
+
+def test_split_list_old_lines_and_stray_fields(tmp_path):
+  path = tmp_path / 'train.txt'
+  path.write_text('seq\t1.0\n\nseq  2.5\n')  # Any white space between two fields, as before.
+  assert data_format.read_split_list(str(path)) == [('seq', '1.0'), ('seq', '2.5')]
+  # More than two fields where no such folder exists stays an error naming the line.
+  path.write_text('seq 1.0\nseq 2.5 extra\n')
+  with pytest.raises(data_format.FormatError, match=r'train.txt:2: expected "<folder> '
+                     r"<frame_id>\" .*'seq 2.5 extra'"):
+    data_format.read_split_list(str(path))
+
+
+@pytest.mark.parametrize('name', [' seq', 'seq ', 'se\nq', ''])
+def test_split_list_refuses_folder_names_it_cannot_hold(tmp_path, name):
+  with pytest.raises(data_format.FormatError, match='white space or holds a line break'):
+    data_format.write_split_list(str(tmp_path / 'train.txt'), [(name, '1.0')])
+  assert not (tmp_path / 'train.txt').exists()
+

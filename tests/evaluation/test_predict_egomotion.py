@@ -16,6 +16,7 @@ import pytest
 from PIL import Image
 
 from tests.conftest import REPO_ROOT
+from vid2depth_indoor import output_dirs
 from vid2depth_indoor.data import format as data_format
 from vid2depth_indoor.evaluation import egomotion as ego
 from vid2depth_indoor.evaluation import egomotion_predictions as pe
@@ -86,7 +87,11 @@ def test_files_names_shapes_and_frames(synthetic_sequence, tmp_path):
   count = NUM_FRAMES - (SEQ - 1) * STRIDE
   assert stats['snippets'] == count and stats['skipped'] == 0
   assert fake.batches == [7, 7, 6]
-  assert sorted(os.listdir(tmp_path)) == sorted(f'{stamp}.npy' for stamp, _ in listed[:count])
+  written = sorted(f'{stamp}.npy' for stamp, _ in listed[:count])
+  # Beside them, the record of the files it wrote (output_dirs.py): exactly those.
+  assert sorted(os.listdir(tmp_path)) == sorted(written + ['egomotion.files'])
+  assert sorted(os.path.basename(p) for p in output_dirs.recorded_files(
+      str(tmp_path), 'egomotion.json')) == written
   means = [pil_frame(path).astype(np.float64).mean() for _, path in listed]
   for i in range(count):
     motion = np.load(tmp_path / f'{listed[i][0]}.npy')

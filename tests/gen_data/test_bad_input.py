@@ -109,3 +109,79 @@ def test_all_frames_unreadable_is_fatal(tmp_path):
     p.write_bytes(b'')
   with pytest.raises(GenDataError, match='0 readable frames'):
     fakes.generate(seq, tmp_path / 'out')
+
+
+def test_sequence_folder_with_spaces_and_accents_is_listed(tmp_path):
+  seq = fakes.write_sequence(tmp_path / 'sp ace é' / 'seq é x', 12)
+  fakes.generate(seq, tmp_path / 'da ta ü', sample_every=2)
+  from vid2depth_indoor.data import format as data_format  # pylint: disable=import-outside-toplevel
+  entries = data_format.read_split_list(str(tmp_path / 'da ta ü' / 'train.txt'))
+  assert entries and {folder for folder, _ in entries} == {'seq é x'}
+  for folder, frame_id in entries:
+    assert (tmp_path / 'da ta ü' / folder / f'{frame_id}.jpg').is_file()
+  root, frames = data_format.read_test_list(str(tmp_path / 'da ta ü' / 'test.txt'))
+  assert root == str(seq) and all((seq / f.depth_path).is_file() for f in frames)
+
+
+def test_folder_name_train_txt_cannot_hold_is_refused_first(tmp_path):
+  seq = fakes.write_sequence(tmp_path / 'seq ', 12)  # A trailing space (the flag's value is
+  # stripped at its ends, so the folder is named with a trailing slash).
+  result = _run_script(f'--dataset_dir={seq}/', f'--data_dir={tmp_path / "out"}',
+                       f'--intrinsics={fakes.FAKE_INTRINSICS}')
+  _assert_one_line_error(result, "'seq '", 'rename the folder')
+  assert not (tmp_path / 'out').exists() or not any((tmp_path / 'out').rglob('*.jpg'))
+
+
+def test_frame_path_with_a_space_is_refused_before_writing(tmp_path):
+  images = tmp_path / 'images'
+  images.mkdir()
+  for i in range(12):
+    Image.fromarray(fakes.frame_image(i)).save(images / f'frame {i:02d}.png')
+  with pytest.raises(GenDataError, match=r'frame 00.png: test.txt lists frames by their path'):
+    fakes.generate(images, tmp_path / 'out', dataset_name='video', sample_every=2)
+  assert not list((tmp_path / 'out').rglob('*.jpg')) and \
+      not (tmp_path / 'out' / 'train.txt').exists()
+
+
+def test_depth_of_another_size_than_its_colour_frame_is_left_out(tmp_path, capsys):
+  seq = fakes.write_sequence(tmp_path / 'seq', 12)
+  depth_lines = fakes.read_lines(seq / 'depth.txt')
+  names = fakes.stamps(seq)
+  # Frame 3 is a test frame (sample_every 5: training frames 0, 5, 10); its depth at 32x24.
+  small = seq / depth_lines[3].split()[1]
+  Image.fromarray(np.full((24, 32), 10000, np.uint16)).save(small)
+  summary, reporter = fakes.generate(seq, tmp_path / 'out', quiet=False)
+  assert summary.num_test_depth_wrong_size == 1
+  assert '; 1 test depth maps left out (not the size of their colour frame)' in \
+      capsys.readouterr().out
+  assert summary.num_test == 9 and summary.num_test_with_depth == 8
+  warning = [w for w in reporter.warnings if 'not the size of their colour frame' in w]
+  assert len(warning) == 1 and '32x24' in warning[0] and '64x48' in warning[0]
+  line = [ln for ln in fakes.read_lines(tmp_path / 'out' / 'test.txt')
+          if ln.startswith(names[3])]
+  assert line[0].split()[2] == '-' and len(line[0].split()) == 10  # Its pose is kept.
+
+
+def test_video_depth_of_another_size_than_the_video_is_left_out(tmp_path):
+  import cv2  # pylint: disable=import-outside-toplevel
+  path = str(tmp_path / 'clip.avi')
+  writer = cv2.VideoWriter(path, cv2.VideoWriter_fourcc(*'MJPG'), 25.0, fakes.FAKE_SIZE)
+  if not writer.isOpened():
+    pytest.skip('this OpenCV build cannot write MJPG AVI files')
+  for i in range(12):
+    writer.write(np.ascontiguousarray(fakes.frame_image(i)[..., ::-1]))
+  writer.release()
+  depth = tmp_path / 'depth'
+  depth.mkdir()
+  for i in range(12):  # Frame 1 is a test frame (training frames 0, 5, 10): its depth 32x24.
+    shape = (24, 32) if i == 1 else (48, 64)
+    Image.fromarray(np.full(shape, 1500, np.uint16)).save(depth / f'{i:04d}.png')
+  summary, reporter = fakes.generate(path, tmp_path / 'out', dataset_name='video',
+                                     depth_dir=str(depth), depth_scale=1000.0)
+  assert summary.num_test_depth_wrong_size == 1 and summary.num_test == 9
+  assert summary.num_test_with_depth == 8
+  warning = [w for w in reporter.warnings if 'not the size of their colour frame' in w]
+  assert len(warning) == 1 and '0001.png' in warning[0] and '32x24' in warning[0]
+  from vid2depth_indoor.data import format as data_format  # pylint: disable=import-outside-toplevel
+  _, tests = data_format.read_test_list(str(tmp_path / 'out' / 'test.txt'))
+  assert tests[0].depth_path is None and tests[1].depth_path == '../depth/0002.png'

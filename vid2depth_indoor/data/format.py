@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import os
+import sys
 from typing import List, Optional, Sequence, Tuple
 
 import numpy as np
@@ -384,11 +385,36 @@ def read_rotations(path: str) -> np.ndarray:
   return np.stack([parse_cam_line(line, path) for line in lines])
 
 
+# Lists name files, so they are encoded as the file names themselves are (os.fsencode: UTF-8
+# on any current Linux, whose C locale Python reads as UTF-8 too; bytes that do not decode kept
+# as they are): every name round-trips, also under a locale whose encoding cannot spell it.
+LIST_ENCODING = dict(encoding=sys.getfilesystemencoding(), errors=sys.getfilesystemencodeerrors())
+
+
+def check_folder_name(name: str, source: str) -> None:
+  """Refuses a snippet folder name that train.txt cannot hold (FormatError naming it).
+
+  train.txt's frame id is a line's last field and the folder everything before it, so a folder
+  may hold spaces and any other character but a line break, and may not start or end with white
+  space (a reader strips it).
+  """
+  if not name or name != name.strip() or '\n' in name or '\r' in name:
+    raise FormatError(f'{source}: the folder name {name!r} starts or ends with white space or '
+                      'holds a line break, which train.txt cannot list; rename the folder')
+
+
 def write_split_list(path: str, entries: Sequence[Tuple[str, str]]) -> None:
-  """Writes train.txt / val.txt atomically: one `<folder> <frame_id>` line per snippet."""
+  """Writes train.txt / val.txt atomically: one `<folder> <frame_id>` line per snippet.
+
+  The folder may hold spaces (check_folder_name); the frame id may not.
+  """
   tmp = path + '.tmp'
-  with open(tmp, 'w') as f:
+  with open(tmp, 'w', **LIST_ENCODING) as f:
     for folder, frame_id in entries:
+      if frame_id != frame_id.strip() or len(frame_id.split()) != 1:
+        raise FormatError(f'{path}: frame id {frame_id!r} holds white space; it cannot be '
+                          'listed')
+      check_folder_name(folder, path)
       f.write(f'{folder} {frame_id}\n')
   os.replace(tmp, path)
 
@@ -396,19 +422,29 @@ def write_split_list(path: str, entries: Sequence[Tuple[str, str]]) -> None:
 def read_split_list(path: str) -> List[Tuple[str, str]]:
   """Reads train.txt / val.txt into [(folder, frame_id)].
 
+  The frame id is a line's last field and the folder everything before it, so a folder name
+  may hold spaces (a sequence folder such as 'sp ace'); a line of more than two fields is
+  accepted only where that folder exists beside the list, so a stray field is still an error.
+
   Raises:
-    FormatError: missing file or a line that is not two space-separated fields.
+    FormatError: missing file or a line that is not `<folder> <frame_id>`.
   """
   if not os.path.exists(path):
     raise FormatError(f'{path}: no such snippet list; run gen_data to create it')
   entries = []
-  with open(path) as f:
+  root = os.path.dirname(os.path.abspath(path))
+  with open(path, **LIST_ENCODING) as f:
     for number, line in enumerate(f, start=1):
       fields = line.split()
       if not fields:
         continue
+      if len(fields) > 2:
+        folder, frame_id = line.strip().rsplit(None, 1)
+        if os.path.isdir(os.path.join(root, folder)):
+          fields = [folder, frame_id]
       if len(fields) != 2:
-        raise FormatError(f'{path}:{number}: expected "<folder> <frame_id>", got {line.strip()!r}')
+        raise FormatError(f'{path}:{number}: expected "<folder> <frame_id>" (a snippet folder '
+                          f'under {root} and a frame id), got {line.strip()!r}')
       entries.append((fields[0], fields[1]))
   return entries
 
@@ -500,7 +536,7 @@ def write_test_blocks(path: str, blocks: Sequence[TestBlock]) -> None:
       pose = '-' if fr.pose is None else ' '.join(repr(float(v)) for v in fr.pose)
       lines.append(f'{fr.timestamp} {fr.rgb_path} {fr.depth_path or "-"} {pose}')
   tmp = path + '.tmp'
-  with open(tmp, 'w') as f:
+  with open(tmp, 'w', **LIST_ENCODING) as f:
     f.write('\n'.join(lines) + '\n')
   os.replace(tmp, path)
 
@@ -521,7 +557,7 @@ def read_test_blocks(path: str) -> List[TestBlock]:
   """
   if not os.path.exists(path):
     raise FormatError(f'{path}: no test list here; run gen_data (it writes test.txt)')
-  with open(path) as f:
+  with open(path, **LIST_ENCODING) as f:
     lines = [ln.rstrip('\n') for ln in f]
   if not lines or not lines[0].startswith(_DATASET_DIR_PREFIX):
     raise FormatError(f'{path}: first line must be "{_DATASET_DIR_PREFIX}<path>"')

@@ -6,7 +6,8 @@ make_dataset yields dicts:
   'intrinsics_inv': float32 [B, num_scales, 3, 3]
 Training: the (strip, camera) pairs are reshuffled every epoch and repeated, decoded in
 parallel, mixed in a shuffle buffer, colour- then scale/crop-augmented (spec section 2), flipped
-if DataConfig.flip_images, batched with drop_remainder and prefetched. Everything random is
+if DataConfig.flip_images, batched with drop_remainder and computed ahead of the training step
+(the last map's own parallel calls). Everything random is
 seeded from DataConfig.seed (stateless draws keyed by the element's position), so two runs with
 the same config give the same batches. training=False: one pass in train.txt order, no
 augmentation (the flip, a property of the model being trained, still applies), the last
@@ -210,4 +211,9 @@ def make_dataset(config: DataConfig, num_scales: int = NUM_SCALES,
     mats = intrinsics_pyramid(intrinsics, num_scales)
     return {'image_stack': stack, 'intrinsics': mats, 'intrinsics_inv': invert_intrinsics(mats)}
 
-  return ds.map(plain(pyramid), num_parallel_calls=parallel).prefetch(tf.data.AUTOTUNE)
+  # No .prefetch() after it: the parallel map already computes its batches ahead of the training
+  # step, and tf.data's PrefetchDataset logs "SEVERE STARVATION: Element ... sat unconsumed for
+  # N seconds!" (a C++ warning, outside Python's logging) whenever a batch waits more than 10 s
+  # in its buffer: a ready batch waiting for a slow step (the first one traces the graph,
+  # validation and checkpoint saves run between steps), which is no starvation at all.
+  return ds.map(plain(pyramid), num_parallel_calls=parallel)

@@ -10,7 +10,8 @@ A prediction source gives the predicted depth of a frame at model resolution:
 `evaluate_predictions(frames, source, config)` applies the protocol of metrics.py to each frame
 and returns (summary, rows). Bad frames never enter the averages: each is a row with a status
 other than 'ok' (a missing or unreadable prediction, a wrong shape or size, non-finite or
-non-positive values, missing ground truth, an empty valid mask) and is counted in the summary.
+non-positive values, missing or unreadable ground truth, a ground-truth depth map of another size
+than its colour frame, an empty valid mask) and is counted in the summary.
 Predictions must all have the set's model resolution (EvalConfig.img_height/img_width, or the
 most common size among the set's predictions); a frame of another size is a 'size_mismatch',
 since it cannot have come from the same model and image preprocessing.
@@ -45,6 +46,8 @@ STATUS_SIZE_MISMATCH = 'size_mismatch'
 STATUS_NON_FINITE = 'non_finite_prediction'
 STATUS_NON_POSITIVE = 'non_positive_prediction'
 STATUS_MISSING_GROUND_TRUTH = 'missing_ground_truth'
+STATUS_UNREADABLE_GROUND_TRUTH = 'unreadable_ground_truth'
+STATUS_GROUND_TRUTH_SIZE = 'ground_truth_size_mismatch'
 STATUS_EMPTY_MASK = 'empty_mask'
 STATUS_EVALUATION_ERROR = 'evaluation_error'
 
@@ -272,11 +275,29 @@ def _check_prediction(frame: EvalFrame, predict_fn: PredictFn,
 
 
 def _load_ground_truth(frame: EvalFrame, config: EvalConfig):
-  """(gt, mask) or (None, (status, detail))."""
+  """(gt, mask) or (None, (status, detail)).
+
+  No depth listed or no such file: missing; a file that does not decode as a 16-bit PNG (e.g.
+  truncated): unreadable; a depth map of another size than the frame's colour image (read from
+  its header; not checked without one): not registered to it, so not scored.
+  """
+  if frame.depth_path is not None and not os.path.exists(frame.depth_path):
+    return None, (STATUS_MISSING_GROUND_TRUTH, f'{frame.depth_path}: no such depth PNG')
   try:
     gt = frame.load_depth(config.depth_scale)
   except FormatError as e:
-    return None, (STATUS_MISSING_GROUND_TRUTH, str(e))
+    status = STATUS_MISSING_GROUND_TRUTH if frame.depth_path is None else \
+        STATUS_UNREADABLE_GROUND_TRUTH
+    return None, (status, str(e))
+  if frame.rgb_path is not None:
+    try:
+      width, height = data_format.image_size(frame.rgb_path)
+    except FormatError:
+      width, height = gt.shape[1], gt.shape[0]  # No colour image to compare with.
+    if (height, width) != gt.shape:
+      return None, (STATUS_GROUND_TRUTH_SIZE,
+                    f'{frame.depth_path}: depth map is {gt.shape[1]}x{gt.shape[0]}, its colour '
+                    f'frame {frame.rgb_path} {width}x{height} (not registered to it)')
   mask = metrics.valid_mask(gt, config.min_depth, config.max_depth)
   if not mask.any():
     return None, (STATUS_EMPTY_MASK, f'no ground-truth pixel in ({config.min_depth}, '

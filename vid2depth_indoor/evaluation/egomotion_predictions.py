@@ -6,7 +6,8 @@ predict_egomotion.py writes, and evaluate.py reads, a folder of
                                    camera j+1 into camera j of the snippet);
   egomotion.json                   (INFO_FILENAME) {"sample_every": k, "seq_length": S,
                                    "dataset_dir", "model_dir", "img_height", "img_width",
-                                   "flip_images", "snippets", "skipped", "complete"}.
+                                   "flip_images", "snippets", "skipped", "complete"};
+  egomotion.files                  the files written, one JSON string a line (output_dirs.py).
 Frames are indexed in rgb.txt line order as gen_data indexes them (gen_data/tum.py: repeated
 timestamps dropped; the nearest ground-truth pose within GenDataConfig.max_difference), so the
 snippet starts i are every frame where i + (S-1)k exists: N frames give N - (S-1)k snippets
@@ -21,6 +22,7 @@ import dataclasses
 import io
 import json
 import os
+import re
 import time
 from typing import Any, Callable, Dict, List, Optional, Sequence
 
@@ -127,39 +129,65 @@ def read_info(directory: str) -> Optional[Dict[str, Any]]:
   return info
 
 
-def existing_predictions(output_dir: str) -> List[str]:
-  """Names of the .npy files and egomotion.json already in output_dir (none if it is absent).
+PROGRAM = 'predict_egomotion'
+
+
+def legacy_files(output_dir: str, info) -> List[str]:
+  """The predictions of a folder written before files records existed (output_dirs.py): the
+  `<rgb timestamp>.npy` beside its egomotion.json (a user's precious.npy is no timestamp)."""
+  del info  # The names do not depend on it.
+  return [p for p in output_dirs.files_matching(output_dir, '', ('.npy',))
+          if re.fullmatch(r'\d+(\.\d+)?\.npy', os.path.basename(p))]
+
+
+def check_output_dir(output_dir: str, overwrite: bool) -> output_dirs.Contents:
+  """The refusals for output_dir, before anything is written (output_dirs.py's rules).
+
+  Its own files are those egomotion.files lists (or, in a folder written before files records
+  existed, the .npy beside an egomotion.json); another program's files there, a user's .npy,
+  or with overwrite any file not its own, are refused; its own without overwrite too.
+
+  Returns:
+    The folder's contents (empty for an absent folder).
 
   Raises:
-    PredictionError: output_dir exists and is not a folder.
+    PredictionError: the one-line refusal.
   """
   if not os.path.exists(output_dir):
     problem = output_dirs.path_problem(output_dir)  # e.g. under a file: one line, no traceback
     if problem:
       raise PredictionError(f'--output_dir={output_dir}: cannot create this folder: {problem}')
-    return []
+    return output_dirs.Contents([], [], {}, [])
   if not os.path.isdir(output_dir):
     raise PredictionError(f'--output_dir={output_dir}: exists and is not a folder')
-  return sorted(n for n in os.listdir(output_dir) if n.endswith('.npy') or n == INFO_FILENAME)
+  contents = output_dirs.folder_contents(output_dir, PROGRAM, INFO_FILENAME, legacy_files)
+  try:
+    output_dirs.check_foreign(output_dir, '--output_dir', PROGRAM, contents,
+                              clearing=overwrite and bool(contents.own))
+  except output_dirs.OutputDirError as e:
+    raise PredictionError(str(e)) from None
+  if contents.own and not overwrite:
+    raise PredictionError(f'--output_dir={output_dir}: already holds {len(contents.own)} '
+                          'prediction files; pass --overwrite to replace them (only this '
+                          'program\'s own files), or choose a new folder (mixed runs would be '
+                          'evaluated together)')
+  return contents
 
 
 def prepare_output_dir(output_dir: str, overwrite: bool) -> None:
   """Creates output_dir; refuses (or, with overwrite, deletes) earlier predictions in it.
 
   Raises:
-    PredictionError: not a folder, or earlier predictions there and not overwrite.
+    PredictionError: check_output_dir's refusals, or a folder that cannot be made.
   """
-  old = existing_predictions(output_dir)
-  if old and not overwrite:
-    raise PredictionError(f'--output_dir={output_dir}: already holds {len(old)} prediction '
-                          'files; pass --overwrite to replace them, or choose a new folder '
-                          '(mixed runs would be evaluated together)')
+  contents = check_output_dir(output_dir, overwrite)
   try:
     output_dirs.make_dir(output_dir, '--output_dir')
+    output_dirs.clear_owned(output_dir, contents.own + contents.own_records)
+    output_dirs.make_dir(output_dir, '--output_dir')
+    output_dirs.reset_files_record(output_dir, INFO_FILENAME, [])
   except output_dirs.OutputDirError as e:
     raise PredictionError(str(e)) from None
-  for name in old:
-    os.remove(os.path.join(output_dir, name))
 
 
 def write_info(output_dir: str, info: Dict[str, object]) -> str:
@@ -224,6 +252,11 @@ def predict_sequence(frames: Sequence, model: EgomotionModel, stride: int, outpu
       raise PredictionError(f'the model returned ego-motion of shape {out.shape} for '
                             f'{len(batch_stacks)} snippets of {seq_length} frames; expected '
                             f'{(len(batch_stacks),) + expected}')
+    try:  # Listed as this program's files before they are written (output_dirs.py).
+      output_dirs.record_files(output_dir, INFO_FILENAME,
+                               [f'{frames[first].stamp}.npy' for first in batch_starts])
+    except output_dirs.OutputDirError as e:
+      raise PredictionError(str(e)) from None
     for first, motion in zip(batch_starts, out):
       np.save(os.path.join(output_dir, f'{frames[first].stamp}.npy'),
               motion.astype(np.float32))

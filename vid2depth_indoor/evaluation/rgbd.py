@@ -100,10 +100,31 @@ def load_test_blocks(test_list: str, dataset_dir: Optional[str] = None
                         'location (evaluate.py --dataset_dir)' if len(blocks) == 1 else
                         f'{test_list}: the sequence folder {root} does not exist; fix that '
                         'block\'s "# dataset_dir=" line')
-    out.append((root, [EvalFrame(timestamp=line.timestamp, rgb_path=_join(root, line.rgb_path),
-                                 depth_path=_join(root, line.depth_path), pose=line.pose)
-                       for line in block.frames]))
+    frames = [EvalFrame(timestamp=line.timestamp, rgb_path=_join(root, line.rgb_path),
+                        depth_path=_join(root, line.depth_path), pose=line.pose)
+              for line in block.frames]
+    _check_frames_in(frames, test_list, root, block.dataset_dir)
+    out.append((root, frames))
   return out
+
+
+def _check_frames_in(frames: List[EvalFrame], test_list: str, root: str, header: str) -> None:
+  """Refuses a block none of whose listed files is in its sequence folder (FormatError).
+
+  That is a list of another sequence (e.g. --dataset_dir naming another folder than the one
+  the list was made from), not frames to skip one by one.
+  """
+  listed = [p for f in frames for p in (f.rgb_path, f.depth_path) if p is not None]
+  if not listed or any(os.path.exists(p) for p in listed):
+    return
+  first = next(f for f in frames if f.rgb_path or f.depth_path)
+  missing = (f'{test_list}: its {len(frames)} frames are not in the sequence {root} (no '
+             f'{first.rgb_path or first.depth_path} there, nor any other file the list names)')
+  if os.path.realpath(header) != os.path.realpath(root):
+    raise FormatError(f'{missing}; the list was made from {header}: evaluate it against that '
+                      f'folder (drop --dataset_dir), or use the test.txt gen_data wrote for {root}')
+  raise FormatError(f'{missing}; rerun gen_data on the sequence, or pass its new location '
+                    '(evaluate.py --dataset_dir)')
 
 
 def load_test_frames(test_list: str,
