@@ -62,6 +62,31 @@ def rotation_homography(intrinsics: np.ndarray, rotation: np.ndarray) -> np.ndar
   return k @ r @ np.linalg.inv(k)
 
 
+def residual_parallax(points_i: np.ndarray, points_m: np.ndarray, intrinsics: np.ndarray,
+                      rotation: np.ndarray) -> np.ndarray:
+  """Per match, the image motion that the rotation R_mi leaves unexplained, in pixels.
+
+  |p_m - H p_i| with H = K R_mi K^-1 (rotation_homography): after weak rectification a pair
+  differs by this much, the parallax of the translation, which is what carries the depth (for a
+  point at depth Z and a sideways translation t, f t / Z).
+
+  Args:
+    points_i: float [M, 2], pixels (x, y) in frame i.
+    points_m: float [M, 2], the same points in frame m.
+    intrinsics: K, float [3, 3].
+    rotation: R_mi, float [3, 3].
+
+  Returns:
+    float64 [M].
+  """
+  a = np.asarray(points_i, dtype=np.float64).reshape(-1, 2)
+  b = np.asarray(points_m, dtype=np.float64).reshape(-1, 2)
+  if a.shape != b.shape:
+    raise ValueError(f'residual_parallax: {a.shape[0]} points in frame i, {b.shape[0]} in m')
+  h = np.c_[a, np.ones(len(a))] @ rotation_homography(intrinsics, rotation).T
+  return np.linalg.norm(b - h[:, :2] / h[:, 2:], axis=1)
+
+
 def rectify_image(image: np.ndarray, intrinsics: np.ndarray, rotation: np.ndarray) -> np.ndarray:
   """Warps a frame by K R K^-1 (bilinear; borders replicate the nearest edge pixel).
 

@@ -63,6 +63,31 @@ def test_homography_convention_pin():
   np.testing.assert_allclose(p[:2] / p[2], [160 + 250 * math.tan(a), 120.0], atol=1e-9)
 
 
+def test_residual_parallax_is_f_t_over_z_by_hand():
+  # Points whose depth after the rotation is Z = 2 in camera m, and a sideways translation
+  # t = (0.1, 0, 0): X_m = R X_i + t, so p_m - H p_i = K t / Z = (fx * 0.1 / 2, 0) = (12.5, 0)
+  # (fx = 250) whatever the rotation; with no translation the residual is zero.
+  r = cv2.Rodrigues(np.array([0.02, -0.05, 0.01]))[0]
+  rx = np.array([[-0.3, 0.2, 2.0], [0.1, -0.1, 2.0], [0.4, 0.3, 2.0]])  # R X_i, depth 2
+  x_i = rx @ r  # rows: X_i = R^T (R X_i)
+  k = np.asarray(K, dtype=np.float64)
+
+  def project(x):
+    p = x @ k.T
+    return p[:, :2] / p[:, 2:]
+
+  t = np.array([0.1, 0.0, 0.0])
+  np.testing.assert_allclose(rectify.residual_parallax(project(x_i), project(rx + t), k, r),
+                             [250 * 0.1 / 2] * 3, atol=1e-9)
+  np.testing.assert_allclose(rectify.residual_parallax(project(x_i), project(rx), k, r),
+                             [0.0] * 3, atol=1e-9)
+  # The raw displacement includes the rotation's share, which the residual removes.
+  raw = np.linalg.norm(project(rx + t) - project(x_i), axis=1)
+  assert np.abs(raw - 12.5).min() > 5
+  with pytest.raises(ValueError, match='3 points in frame i, 2 in m'):
+    rectify.residual_parallax(project(x_i), project(rx)[:2], k, r)
+
+
 def test_rotation_from_poses_is_r_wm_transpose_r_wi():
   r_wm = cv2.Rodrigues(np.array([0.3, -0.2, 0.1]))[0]
   r_wi = cv2.Rodrigues(np.array([0.25, -0.1, 0.2]))[0]
