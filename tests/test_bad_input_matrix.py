@@ -224,7 +224,9 @@ def world(module_tmp):
   (w['saved_model'] / 'saved_model.pb').write_bytes(b'')
   (w['saved_model'] / 'variables' / 'variables.index').write_bytes(b'')
   _checkpoint_cases(root, w)
-  return {k: str(v) for k, v in w.items()}
+  yield {k: str(v) for k, v in w.items()}
+  while _HELD_LOCKS:  # The module's lock goes with it.
+    _HELD_LOCKS.pop().release()
 
 
 _HELD_LOCKS = []  # The world's lock on {locked}, held by this process while the module runs.

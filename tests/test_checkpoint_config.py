@@ -245,7 +245,10 @@ def test_lock_nests_within_a_process_and_is_released_on_errors(synthetic_data_di
   with pytest.raises(train_lib.TrainingError, match=r'img_height=64.*img_height=32'):
     train_lib.train(_experiment(synthetic_data_dir, run_dir), log=lambda _: None)
   assert not (run_dir / run_lock.LOCK_FILENAME).exists()
-  assert not run_lock._HELD  # pylint: disable=protected-access
+  # Other modules of the same pytest process may hold locks of their own folders (the bad-input
+  # matrix holds one while it runs): only this folder's must be gone.
+  held = run_lock._HELD  # pylint: disable=protected-access
+  assert not [k for k in held if k.startswith(os.path.realpath(run_dir))], held
 
 
 # ----------------------------------------------------------------------------------------------
