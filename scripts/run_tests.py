@@ -4,8 +4,10 @@ Much of the suite is single-threaded Python (tracing the train step builds 17,60
 programs start as subprocesses), so one pytest process leaves a core idle. Here the test files
 are split into N shards balanced by their measured seconds (tests/file_seconds.txt; a file not
 listed there counts as DEFAULT_SECONDS) and each shard runs in its own pytest process with its
-own --basetemp. Every output line is prefixed with its shard; the summary names each shard's
-exit code. No pytest plugin is needed.
+own --basetemp, as a few pytest processes one after the other (at most CHUNK_SECONDS planned
+each: a process's memory grows over its tests, and two shards of one process each reached 10 and
+6.6 GiB, past a 24 GiB machine's room). Every output line is prefixed with its shard; the summary
+names each shard's exit code. No pytest plugin is needed.
 
   scripts/test.sh [pytest args]           # shards: VID2DEPTH_TEST_SHARDS (default: 2 on a
                                           # machine with 2+ cores, else 1)
@@ -40,6 +42,8 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 SECONDS_FILE = os.path.join(ROOT, 'tests', 'file_seconds.txt')
 DEFAULT_SECONDS = 5.0
 NO_TESTS = 5
+# Planned seconds of one pytest process of a shard (run_tests.chunks).
+CHUNK_SECONDS = float(os.environ.get("VID2DEPTH_TEST_CHUNK_SECONDS", "300"))
 TMP_PREFIX = 'vid2depth_tests_'
 OWNER_FILE = 'runner.pid'
 MIN_FREE_GIB = float(os.environ.get('VID2DEPTH_TEST_MIN_FREE_GIB', '6'))
@@ -74,6 +78,22 @@ def split(files: Sequence[str], seconds: Dict[str, float], shards: int) -> List[
     bins[i].append(f)
     totals[i] += seconds.get(f, DEFAULT_SECONDS)
   return [sorted(b) for b in bins if b]
+
+
+def chunks(files: Sequence[str], seconds: Dict[str, float],
+           limit: float) -> List[List[str]]:
+  """A shard's files, in order, cut into runs of at most `limit` planned seconds (a longer file
+  is a run of its own): each run is one pytest process, so the memory a process gathers over
+  its tests (TensorFlow keeps traced graphs and allocator pools) goes back between runs."""
+  runs, total = [], 0.0
+  for f in files:
+    cost = seconds.get(f, DEFAULT_SECONDS)
+    if not runs or total + cost > limit:
+      runs.append([])
+      total = 0.0
+    runs[-1].append(f)
+    total += cost
+  return runs
 
 
 def combined_exit_code(codes: Sequence[int]) -> int:
@@ -183,37 +203,47 @@ def main(argv: Sequence[str]) -> int:
   with open(os.path.join(tmp, OWNER_FILE), 'w') as f:
     f.write(str(os.getpid()))
   lock = threading.Lock()
-  procs, pumps = [], []
+  seconds = read_seconds()
+  procs, threads, codes = {}, [], {}
   started = time.time()
   print(f'scripts/test.sh: {len(plan)} pytest processes side by side '
         f'(VID2DEPTH_TEST_SHARDS=1 for one); temporary files under {tmp}', flush=True)
+  seconds_files = []
+
+  def run_shard(i: int, files: Sequence[str]) -> None:
+    """The shard's runs one after the other; codes[i]: the combined code of its runs."""
+    shard_codes = []
+    for j, run in enumerate(chunks(files, seconds, CHUNK_SECONDS), 1):
+      command = [sys.executable, '-u', '-m', 'pytest', *args,
+                 f'--basetemp={os.path.join(tmp, f"shard{i}_{j}")}', *run]
+      seconds_files.append(os.path.join(tmp, f'seconds{i}_{j}.txt'))
+      # The shards share one conv_backward plan cache, removed with the folder.
+      env = dict(os.environ, VID2DEPTH_CACHE_DIR=os.environ.get('VID2DEPTH_CACHE_DIR')
+                 or os.path.join(tmp, 'cache'), VID2DEPTH_TEST_FILE_SECONDS=seconds_files[-1])
+      proc = subprocess.Popen(command, cwd=ROOT, stdout=subprocess.PIPE,
+                              stderr=subprocess.STDOUT, text=True, bufsize=1, env=env)
+      procs[i] = proc
+      _pump(proc.stdout, f'[{i}/{len(plan)}] ', lock)
+      shard_codes.append(proc.wait())
+    codes[i] = combined_exit_code(shard_codes)
+
   for i, files in enumerate(plan, 1):
-    command = [sys.executable, '-u', '-m', 'pytest', *args,
-               f'--basetemp={os.path.join(tmp, f"shard{i}")}', *files]
-    # The shards share one conv_backward plan cache, removed with the folder.
-    env = dict(os.environ, VID2DEPTH_CACHE_DIR=os.environ.get('VID2DEPTH_CACHE_DIR')
-               or os.path.join(tmp, 'cache'),
-               VID2DEPTH_TEST_FILE_SECONDS=os.path.join(tmp, f'seconds{i}.txt'))
-    proc = subprocess.Popen(command, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                            text=True, bufsize=1, env=env)
-    pump = threading.Thread(target=_pump, args=(proc.stdout, f'[{i}/{len(plan)}] ', lock),
-                            daemon=True)
-    pump.start()
-    procs.append(proc)
-    pumps.append(pump)
+    thread = threading.Thread(target=run_shard, args=(i, files), daemon=True)
+    thread.start()
+    threads.append(thread)
   try:
-    codes = [proc.wait() for proc in procs]
+    for thread in threads:
+      while thread.is_alive():
+        thread.join(0.5)
   except KeyboardInterrupt:
-    for proc in procs:
+    for proc in procs.values():
       proc.terminate()
     raise
-  for pump in pumps:
-    pump.join()
-  code = combined_exit_code(codes)
-  print(f'scripts/test.sh: shard exit codes {codes} -> {code}, '
+  shard_codes = [codes.get(i, 1) for i in range(1, len(plan) + 1)]
+  code = combined_exit_code(shard_codes)
+  print(f'scripts/test.sh: shard exit codes {shard_codes} -> {code}, '
         f'{time.time() - started:.0f} s wall', flush=True)
-  report_seconds(plan, [os.path.join(tmp, f'seconds{i}.txt') for i in range(1, len(plan) + 1)],
-                 os.environ.get('VID2DEPTH_TEST_SECONDS_OUT', ''))
+  report_seconds(plan, seconds_files, os.environ.get('VID2DEPTH_TEST_SECONDS_OUT', ''))
   if code in (0, NO_TESTS):  # Nothing failed: nothing to look at.
     shutil.rmtree(tmp, ignore_errors=True)
   else:  # Only failed tests' folders are left; the next run removes them (stale_folders).

@@ -24,6 +24,14 @@ def test_split_balances_by_seconds_and_keeps_every_file_once():
   assert run_tests.split(['a'], seconds, 3) == [['a']]  # no empty shards
 
 
+def test_chunks_cut_a_shard_into_runs_of_at_most_the_limit_in_order():
+  seconds = {'a': 100, 'b': 250, 'c': 400, 'd': 10}
+  assert run_tests.chunks(['a', 'b', 'c', 'd', 'e'], seconds, 300) == [
+      ['a'], ['b'], ['c'], ['d', 'e']]  # c alone is over the limit: a run of its own
+  assert run_tests.chunks(['a', 'd', 'e'], seconds, 300) == [['a', 'd', 'e']]
+  assert run_tests.chunks([], seconds, 300) == []
+
+
 def test_every_test_file_is_split_and_the_seconds_file_names_real_files():
   files = run_tests.test_files()
   assert 'tests/test_run_tests.py' in files and len(files) > 40
