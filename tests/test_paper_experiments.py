@@ -2,9 +2,9 @@
 tests/experiments/), and the example grid it draws.
 
 The end-to-end tests run the program as a subprocess with tiny settings (64x32, no 3D loss):
-the CPU-scale preset on the synthetic sequence with two seeds and one step (the recipe's cosine
-decay needs a step count; tables with mean and std, verdicts, reuse on a rerun, a changed recipe
-refused), and the paper scale on the shared 7-Scenes frames, both test splits, 0 steps.
+the CPU-scale preset on the synthetic sequence with two seeds and 0 steps (tables with mean and
+std, verdicts, reuse on a rerun, a changed recipe refused), and the paper scale on the shared
+7-Scenes frames, both test splits, 0 steps.
 """
 
 import csv
@@ -246,16 +246,16 @@ def config_difference(a, b):
 
 @pytest.mark.slow
 def test_cpu_preset_end_to_end_on_the_synthetic_sequence(synthetic_sequence, tmp_path):
-  """The CPU preset with a 64x32 copy of the recipe, 2 seeds, 1 step (its cosine decay needs
-  one): Table 1 and the filters after ELWF with mean and std columns, the per-seed values in
-  runs.csv, the verdict lines; a rerun reuses everything; a changed recipe is refused over the
-  old runs."""
+  """The CPU preset with a 64x32 copy of the recipe, 2 seeds, 0 steps (the models as
+  initialised: the runs' plumbing is under test, not their training): Table 1 and the filters
+  after ELWF with mean and std columns, the per-seed values in runs.csv, the verdict lines; a
+  rerun reuses everything; a changed recipe is refused over the old runs."""
   require_op_library('filters')
   train_flags, gen_flags = tiny_recipe(tmp_path)
   out = tmp_path / 'out'
   args = ['--scale=cpu', f'--cpu_train_flagfile={train_flags}',
           f'--cpu_gen_data_flagfile={gen_flags}', f'--dataset_dir={synthetic_sequence}',
-          f'--output_dir={out}', '--seeds=2', '--train_steps=1', '--num_examples=2']
+          f'--output_dir={out}', '--seeds=2', '--train_steps=0', '--num_examples=2']
   result = run_script(args)
   assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
   table1 = check_table(out / 'table1_interleaved.md', TABLE1_CPU, 'paper RMSE (TUM fr3)', seeds=2)

@@ -55,7 +55,10 @@ def test_names_tests(tmp_path):
 
 
 def test_runner_end_to_end_fails_when_no_shard_collects_a_test(tmp_path):
-  env = dict(os.environ, VID2DEPTH_TEST_SHARDS='2', TMPDIR=str(tmp_path))
+  # One pytest process a shard: each process collects the whole suite (TensorFlow imports
+  # included); the cut into processes has its own test above.
+  env = dict(os.environ, VID2DEPTH_TEST_SHARDS='2', TMPDIR=str(tmp_path),
+             VID2DEPTH_TEST_CHUNK_SECONDS='1e9')
   seconds = tmp_path / 'seconds.txt'
   result = subprocess.run([sys.executable, 'scripts/run_tests.py', '-q', '-k',
                            'test_combined_exit_code', '-p', 'no:cacheprovider'],

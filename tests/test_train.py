@@ -75,6 +75,17 @@ def test_vid2depth_mode_trains_a_step(synthetic_data_dir, tmp_path):
   assert all(np.isfinite(v) for v in result.last_terms.values())
 
 
+def test_zero_steps_with_cosine_decay_write_the_initial_checkpoint(synthetic_data_dir, tmp_path):
+  """--train_steps=0 (a model as initialised, as paper_experiments' tests use) with the recipe's
+  cosine decay: the step-0 checkpoint and its config, no error about the schedule's length."""
+  experiment = make_experiment(synthetic_data_dir, tmp_path / 'run', train_steps=0,
+                               learning_rate_decay='cosine')
+  result = train_lib.train(experiment, log=lambda _: None)
+  assert (result.start_step, result.final_step) == (0, 0)
+  assert result.last_checkpoint.endswith('model-0')
+  assert config_lib.load_config(str(tmp_path / 'run')) == experiment
+
+
 def _optimizer_values(optimizer):
   return {v.path: np.array(v) for v in optimizer.variables}
 

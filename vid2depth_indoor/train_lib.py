@@ -484,7 +484,8 @@ def _train_in_locked_dir(experiment: config_lib.ExperimentConfig, log: LogFn,
   set_seeds(t.seed)
   with strategy.scope():
     model = checkpoints.build_model(experiment)
-    optimizer = model_lib.make_optimizer(t, goal)
+    # A run of 0 steps takes no step, so its schedule is never read (cosine needs a length).
+    optimizer = model_lib.make_optimizer(t, max(goal, 1))
     model.compile(optimizer=optimizer)
     optimizer.build(model.trainable_variables)
     step = tf.Variable(0, dtype=tf.int64, trainable=False, name='global_step')
