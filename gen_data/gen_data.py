@@ -90,6 +90,7 @@ flags.DEFINE_string('depth_dir', _default('depth_dir'), _doc('depth_dir'))
 flags.DEFINE_float('video_fps', _default('video_fps'), _doc('video_fps'))
 flags.DEFINE_string('snippet_stride', _default('snippet_stride'), _doc('snippet_stride'))
 flags.DEFINE_enum('rectify', _default('rectify'), list(_C.RECTIFY_MODES), _doc('rectify'))
+flags.DEFINE_integer('jpeg_quality', _default('jpeg_quality'), _doc('jpeg_quality'))
 flags.DEFINE_bool('overwrite', _default('overwrite'), _doc('overwrite'))
 flags.mark_flags_as_required(['dataset_dir', 'data_dir'])
 

@@ -297,7 +297,8 @@ def _write_strip(frame_indices: Tuple[int, ...], frame_id: str, resized: Dict[in
   frames, rotations = snippet_frames(frame_indices, resized, sources, settings, gt_rotation,
                                      estimator, counts)
   data_format.write_snippet(settings['data_dir'], settings['folder'], frame_id,
-                            data_format.make_strip(frames), settings['intrinsics_out'])
+                            data_format.make_strip(frames), settings['intrinsics_out'],
+                            quality=settings['jpeg_quality'])
   if rotations is not None:
     data_format.write_rotations(settings['data_dir'], settings['folder'], frame_id, rotations)
     if gt_rotation is not None:
@@ -659,7 +660,8 @@ def _generate_sequence(source: str, seq: Sequence, folder: str, config: GenDataC
   # 4. Snippets.
   settings = dict(data_dir=data_dir, folder=folder, width=config.img_width,
                   height=config.img_height, source_size=(src_w, src_h), intrinsics_src=k_src,
-                  intrinsics_out=k_out, distortion=seq.distortion, rectify=config.rectify)
+                  intrinsics_out=k_out, distortion=seq.distortion, rectify=config.rectify,
+                  jpeg_quality=config.jpeg_quality)
   options = []
   if strides != (1,):
     options.append(f'snippet stride {",".join(map(str, strides))}')

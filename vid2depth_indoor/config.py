@@ -164,6 +164,10 @@ class GenDataConfig:
       (each non-middle frame warped by K R K^-1 to remove its rotation relative to the middle
       frame, R from groundtruth.txt) or 'estimated' (R from the two images: SIFT, essential
       matrix); the removed rotations are written beside the strips (`<frame_id>_rot.txt`).
+    jpeg_quality: JPEG quality of the strips, 1-100. 75 is PIL's default, what the original's
+      scipy.misc.imsave wrote; at small sizes its 8x8-block artefacts differ from frame to
+      frame and raise the photometric loss floor (a third on TUM fr1/xyz at 160x96 under the
+      true motion, docs/results.md); 95 keeps most of the image for about twice the bytes.
     overwrite: a --data_dir holding gen_data output made with other settings (its gen_data.json)
       is refused unless this is set; then gen_data's own files there (those gen_data.files
       lists: lists, strips, video test frames; and the records) are deleted first, and only
@@ -192,6 +196,7 @@ class GenDataConfig:
   video_fps: float = 0.0
   snippet_stride: str = '1'
   rectify: str = 'none'
+  jpeg_quality: int = 75  # data_format.JPEG_QUALITY
   overwrite: bool = False
 
   RECTIFY_MODES = ('none', 'estimated', 'groundtruth')  # No annotation: a constant, not a field.
@@ -238,6 +243,8 @@ class GenDataConfig:
            f'video_fps={self.video_fps} must be >= 0 (and finite)')
     self.snippet_strides()
     _check_choice('rectify', self.rectify, self.RECTIFY_MODES)
+    _check(1 <= self.jpeg_quality <= 100,
+           f'jpeg_quality={self.jpeg_quality} must be in 1..100 (75: the original\'s; 95: finer)')
 
 
 MAX_SYNTHETIC_POSES = 1e7  # groundtruth.txt lines of one rendered sequence (about 0.6 GB)

@@ -244,6 +244,7 @@ VAL_LIST_NAME = 'val.txt'
 STRIP_SUFFIX = '.jpg'
 CAM_SUFFIX = '_cam.txt'
 ROT_SUFFIX = '_rot.txt'
+JPEG_QUALITY = 75  # PIL's default: what the original's scipy.misc.imsave wrote.
 
 
 def make_strip(frames: Sequence[np.ndarray]) -> np.ndarray:
@@ -325,8 +326,9 @@ def snippet_paths(data_dir: str, folder: str, frame_id: str) -> Tuple[str, str]:
 
 
 def write_snippet(data_dir: str, folder: str, frame_id: str, strip: np.ndarray,
-                  intrinsics: np.ndarray) -> Tuple[str, str]:
-  """Writes one snippet: the strip as JPEG (PIL defaults, as scipy.misc.imsave) and its K.
+                  intrinsics: np.ndarray, quality: int = JPEG_QUALITY) -> Tuple[str, str]:
+  """Writes one snippet: the strip as JPEG (PIL, at `quality`: by default PIL's own, as
+  scipy.misc.imsave) and its K.
 
   Args:
     data_dir: output root.
@@ -340,7 +342,7 @@ def write_snippet(data_dir: str, folder: str, frame_id: str, strip: np.ndarray,
   """
   jpg, cam = snippet_paths(data_dir, folder, frame_id)
   os.makedirs(os.path.dirname(jpg), exist_ok=True)
-  Image.fromarray(strip).save(jpg, format='JPEG')
+  Image.fromarray(strip).save(jpg, format='JPEG', quality=quality)
   with open(cam, 'w') as f:
     f.write(format_cam_line(intrinsics))
   return jpg, cam
