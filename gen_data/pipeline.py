@@ -4,6 +4,8 @@ Output (spec section 1 plus the test list, INTERFACES.md):
   <data_dir>/<folder>/<frame_id>.jpg      horizontal strip of seq_length frames (PIL JPEG)
   <data_dir>/<folder>/<frame_id>_cam.txt  K scaled to img_width x img_height
   <data_dir>/<folder>/<frame_id>_rot.txt  --rectify only: the rotation removed per strip frame
+  <data_dir>/<folder>/<frame_id>_trans.txt  --rectify=estimated only: the unit direction of the
+                                          translation per strip frame (zero where unknown)
   <data_dir>/train.txt (and val.txt)      `<folder> <frame_id>` per snippet
   <data_dir>/test.txt                     format.write_test_list
   <data_dir>/gen_data.json                the options and counts of the run (depth_scale, ...)
@@ -178,7 +180,8 @@ def prepare_frame(image: np.ndarray, settings: Dict[str, Any]) -> np.ndarray:
 def snippet_frames(snippet: Tuple[int, ...], resized: Dict[int, np.ndarray],
                    sources: Dict[int, np.ndarray], settings: Dict[str, Any],
                    rotations: Optional[np.ndarray], estimator: Optional[rectify_lib.PairEstimator],
-                   counts: Dict[str, int]) -> Tuple[List[np.ndarray], Optional[np.ndarray]]:
+                   counts: Dict[str, int]
+                   ) -> Tuple[List[np.ndarray], Optional[np.ndarray], Optional[np.ndarray]]:
   """The output frames of one snippet, weakly rectified where settings['rectify'] asks.
 
   Args:
@@ -191,26 +194,32 @@ def snippet_frames(snippet: Tuple[int, ...], resized: Dict[int, np.ndarray],
     counts: incremented per non-middle frame: 'essential', 'rotation' or 'fallback'.
 
   Returns:
-    (S frames uint8 [h, w, 3], the rotations removed float64 [S, 3, 3], or None for 'none').
-    Frame i is resize(rectify_image(source_i, K_src, R_mi)); the middle one is resized[m].
+    (S frames uint8 [h, w, 3], the rotations removed float64 [S, 3, 3] or None for 'none', and
+    for 'estimated' the essential matrices' unit directions of t_mi float64 [S, 3], zero where
+    none was estimated, else None). Frame i is resize(rectify_image(source_i, K_src, R_mi));
+    the middle one is resized[m].
   """
   if settings['rectify'] == 'none':
-    return [resized[i] for i in snippet], None
+    return [resized[i] for i in snippet], None, None
   middle = snippet[snippets_lib.target_position(len(snippet))]
+  translations = None
   if rotations is None:
-    estimated = []
+    estimated, directions = [], []
     for i in snippet:
       if i == middle:
         estimated.append(np.eye(3))
+        directions.append(np.zeros(3))
         continue
       estimate = estimator.estimate(i, sources[i], middle, sources[middle])
       counts[estimate.method] = counts.get(estimate.method, 0) + 1
       estimated.append(estimate.rotation)
+      directions.append(np.zeros(3) if estimate.translation is None else estimate.translation)
     rotations = np.stack(estimated)
+    translations = np.stack(directions)
   frames = [resized[i] if i == middle else data_format.resize_image(
       rectify_lib.rectify_image(sources[i], settings['intrinsics_src'], r), settings['width'],
       settings['height']) for i, r in zip(snippet, rotations)]
-  return frames, np.asarray(rotations, dtype=np.float64)
+  return frames, np.asarray(rotations, dtype=np.float64), translations
 
 
 def _check_files(paths: SequenceType[str]) -> List[Optional[str]]:
@@ -293,14 +302,17 @@ def _write_strip(frame_indices: Tuple[int, ...], frame_id: str, resized: Dict[in
                  sources: Dict[int, np.ndarray], settings: Dict[str, Any],
                  gt_rotation: Optional[np.ndarray],
                  estimator: Optional[rectify_lib.PairEstimator], counts: Dict[str, int]) -> None:
-  """Writes one snippet's strip and K (and, rectified, its `_rot.txt`)."""
-  frames, rotations = snippet_frames(frame_indices, resized, sources, settings, gt_rotation,
+  """Writes one snippet's strip and K (and, rectified, its `_rot.txt`; estimated, `_trans.txt`)."""
+  frames, rotations, translations = snippet_frames(frame_indices, resized, sources, settings, gt_rotation,
                                      estimator, counts)
   data_format.write_snippet(settings['data_dir'], settings['folder'], frame_id,
                             data_format.make_strip(frames), settings['intrinsics_out'],
                             quality=settings['jpeg_quality'])
   if rotations is not None:
     data_format.write_rotations(settings['data_dir'], settings['folder'], frame_id, rotations)
+    if translations is not None:
+      data_format.write_translations(settings['data_dir'], settings['folder'], frame_id,
+                                     translations)
     if gt_rotation is not None:
       counts['groundtruth'] = counts.get('groundtruth', 0) + len(frame_indices) - 1
 
@@ -479,7 +491,8 @@ def record_settings(config: GenDataConfig) -> Dict[str, Any]:
 def owned_files(data_dir: str, record: Optional[Dict[str, Any]],
                 folders: SequenceType[str] = ()) -> List[str]:
   """gen_data's files in a data_dir written before files records existed (output_dirs.py): the
-  lists, the strips of the recorded folders and of `folders` (.jpg, _cam.txt, _rot.txt), a
+  lists, the strips of the recorded folders and of `folders` (.jpg, _cam.txt, _rot.txt,
+  _trans.txt), a
   video's test frames. A data_dir with gen_data.files lists its own files there instead."""
   names = list(folders) + [f for f in ((record or {}).get('folders') or [])
                            if isinstance(f, str) and f and os.sep not in f and f not in folders]
@@ -488,7 +501,8 @@ def owned_files(data_dir: str, record: Optional[Dict[str, Any]],
                                                data_format.TEST_LIST_NAME)
            if os.path.isfile(os.path.join(data_dir, n))]
   for name in names:
-    files += output_dirs.files_matching(data_dir, name, ('.jpg', '_cam.txt', '_rot.txt'))
+    files += output_dirs.files_matching(data_dir, name,
+                                        ('.jpg', '_cam.txt', '_rot.txt', '_trans.txt'))
   files += output_dirs.files_matching(data_dir, video_lib.VIDEO_FRAMES_DIR, ('.png',))
   return files
 
@@ -676,7 +690,8 @@ def _generate_sequence(source: str, seq: Sequence, folder: str, config: GenDataC
   # Listed in gen_data's files record before they are written (output_dirs.record_files).
   _record_files(data_dir, [os.path.join(folder, fid + ending) for _, fid in work
                            for ending in ('.jpg', '_cam.txt')
-                           + (('_rot.txt',) if config.rectify != 'none' else ())]
+                           + (('_rot.txt',) if config.rectify != 'none' else ())
+                           + (('_trans.txt',) if config.rectify == 'estimated' else ())]
                 + ([os.path.join(seq.list_dir, video_lib.VIDEO_FRAMES_DIR,
                                  frames[i].stamp + '.png') for i in plan.test_frames]
                    if seq.video_file else []))

@@ -216,11 +216,14 @@ class RotationEstimate:
       inliers: identity).
     matches: ratio-test matches.
     inliers: inliers of the chosen model (of the better model for a fall-back).
+    translation: 'essential' only: the unit direction of t_mi (recoverPose's), float64 [3];
+      None otherwise (a pure rotation or a fall-back determines none).
   """
   rotation: np.ndarray
   method: str
   matches: int
   inliers: int
+  translation: Optional[np.ndarray] = None
 
 
 def estimate_rotation(source: Features, target: Features,
@@ -251,7 +254,7 @@ def estimate_rotation(source: Features, target: Features,
   if matches < max(MIN_INLIERS, 5):
     return RotationEstimate(np.eye(3), 'fallback', matches, 0)
   cv2.setRNGSeed(0)
-  e_inliers, e_good, r_e = 0, 0, np.eye(3)
+  e_inliers, e_good, r_e, t_e = 0, 0, np.eye(3), None
   try:
     essential, mask = cv2.findEssentialMat(pts_i, pts_m, k, method=cv2.RANSAC, prob=0.999,
                                            threshold=ESSENTIAL_THRESHOLD_PX)
@@ -261,14 +264,14 @@ def estimate_rotation(source: Features, target: Features,
       # recoverPose's default distance threshold (50 baselines) counts a point farther away
       # as failing the cheirality test; frames a fraction of a second apart move a centimetre
       # or two in front of a scene metres deep, so nearly all points lie beyond it.
-      e_good, r_e, _, _, _ = cv2.recoverPose(essential, pts_i, pts_m, k,
+      e_good, r_e, t_e, _, _ = cv2.recoverPose(essential, pts_i, pts_m, k,
                                              distanceThresh=_FAR_POINTS,
                                              mask=mask.copy())
       e_good = int(e_good)
   except cv2.error:
     # The 5-point solver's polynomial degenerates on (near) parallax-free matches (OpenCV
     # asserts in solvePoly): no essential matrix; the pure-rotation model below still applies.
-    e_inliers, e_good, r_e = 0, 0, np.eye(3)
+    e_inliers, e_good, r_e, t_e = 0, 0, np.eye(3), None
   focal = 0.5 * (k[0, 0] + k[1, 1])
   r_rot, rot_mask = _pure_rotation_ransac(_bearings(pts_i, k), _bearings(pts_m, k),
                                           ROTATION_THRESHOLD_PX / focal)
@@ -276,7 +279,9 @@ def estimate_rotation(source: Features, target: Features,
   if rot_inliers >= MIN_INLIERS and rot_inliers >= PURE_ROTATION_SHARE * e_inliers:
     return RotationEstimate(r_rot, 'rotation', matches, rot_inliers)
   if e_good >= MIN_INLIERS:
-    return RotationEstimate(np.asarray(r_e, dtype=np.float64), 'essential', matches, e_good)
+    t_e = np.asarray(t_e, dtype=np.float64).ravel()
+    return RotationEstimate(np.asarray(r_e, dtype=np.float64), 'essential', matches, e_good,
+                            t_e / np.linalg.norm(t_e))
   return RotationEstimate(np.eye(3), 'fallback', matches, max(e_good, rot_inliers))
 
 

@@ -382,6 +382,13 @@ class LossConfig:
       on the disparity's overall scale and that scale cannot drift down during training while
       pixels stuck at the sigmoid's top (disp_scaling + min_disp) stretch the contrast; a
       deviation. The networks and inference are unchanged (depth is median-scaled anyway).
+    translation_prior_weight: weight of a term that pulls the direction of each predicted
+      translation towards the one gen_data's essential matrix gives for that frame pair
+      (`_trans.txt`, written with --rectify=estimated): the mean over the pairs with a known
+      direction of 1 - cos(t_predicted, t_estimated), bounded in [0, 2] so that a wrong estimate
+      costs at most 2. 0 (the default): off, as the original. Images only, no ground truth; a
+      deviation. In short runs the pose network learns little more than the sequence's mean
+      motion (docs/results.md), which is no motion where the camera goes back and forth.
   """
   loss_mode: str = 'paper'
   reconstr_weight: float = 0.85
@@ -398,6 +405,7 @@ class LossConfig:
   automask: bool = False
   warp_padding: str = 'zeros'
   disp_normalization: str = 'none'
+  translation_prior_weight: float = 0.0
 
   def __post_init__(self):
     _check_choice('loss_mode', self.loss_mode, LOSS_MODES)
@@ -408,7 +416,8 @@ class LossConfig:
     _check_choice('inverse_motion', self.inverse_motion, ('negate', 'matrix'))
     _check_choice('icp_decomposition', self.icp_decomposition, ('original', 'exact'))
     _check_choice('smooth_normalization', self.smooth_normalization, SMOOTH_NORMALIZATIONS)
-    for name in ('reconstr_weight', 'ssim_weight', 'smooth_weight', 'icp_weight'):
+    for name in ('reconstr_weight', 'ssim_weight', 'smooth_weight', 'icp_weight',
+                 'translation_prior_weight'):
       _check(getattr(self, name) >= 0 and _finite(getattr(self, name)),
              f'{name}={getattr(self, name)} must be >= 0 (and finite)')
 

@@ -13,6 +13,7 @@ import tensorflow as tf
 
 from vid2depth_indoor import config as config_lib
 from vid2depth_indoor.losses import total as total_loss
+from vid2depth_indoor.losses import translation_prior
 from vid2depth_indoor.networks import depth_net as depth_net_lib
 from vid2depth_indoor.networks import egomotion_net as egomotion_net_lib
 
@@ -93,6 +94,12 @@ class Vid2DepthModel(keras.Model):
         batch['image_stack'], outputs.disparities, outputs.egomotion, batch['intrinsics'],
         batch['intrinsics_inv'], self.experiment.loss,
         legacy_mode=self.experiment.model.legacy_mode)
+    weight = self.experiment.loss.translation_prior_weight
+    if weight > 0 and 'translation_prior' in batch:
+      prior = translation_prior.translation_prior_loss(outputs.egomotion,
+                                                       batch['translation_prior'])
+      losses = losses._replace(total=losses.total + weight * prior,
+                               terms={**losses.terms, 'translation_prior': prior})
     return losses, outputs
 
   def compute_gradients(self, batch: Dict[str, tf.Tensor], num_replicas: int = 1):

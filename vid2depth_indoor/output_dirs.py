@@ -213,7 +213,8 @@ NAMING = {
     'stream': (('', ('.npy',)),),
     'predict_egomotion': (('', ('.npy',)),),
     'gen_data': (('', ('train.txt', 'val.txt', 'test.txt')),
-                 (None, ('.jpg', '_cam.txt', '_rot.txt')), ('video_frames', ('.png',))),
+                 (None, ('.jpg', '_cam.txt', '_rot.txt', '_trans.txt')),
+                 ('video_frames', ('.png',))),
 }
 
 _SHOWN = 3  # Files named in a refusal.

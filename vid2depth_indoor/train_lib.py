@@ -513,7 +513,8 @@ def _train_in_locked_dir(experiment: config_lib.ExperimentConfig, log: LogFn,
   data_config = dataclasses.replace(experiment.data, seed=experiment.data.seed + start_step)
 
   def training_dataset(config: config_lib.DataConfig) -> tf.data.Dataset:
-    return reader.make_dataset(config, num_scales=config_lib.NUM_SCALES, training=True, log=log)
+    return reader.make_dataset(config, num_scales=config_lib.NUM_SCALES, training=True, log=log,
+                               translation_priors=experiment.loss.translation_prior_weight > 0)
 
   try:
     if distribute.is_distributed(strategy):

@@ -175,6 +175,7 @@ def test_groundtruth_rectification_in_gen_data(tmp_path):
   np.testing.assert_allclose(rotations, [R_FIRST, np.eye(3), R_LAST], atol=1e-6)
   np.testing.assert_array_equal(rotations[1], np.eye(3))
   assert summary.rotations_groundtruth == 2 and summary.rotations_estimated == 0
+  assert not (base.parent / (base.name + data_format.TRANS_SUFFIX)).exists()
   # Unrectified, the outer frames are rotated views; K is the same either way.
   _generate(seq, tmp_path / 'none')
   plain, plain_base, _ = _strip(tmp_path / 'none', seq)
@@ -195,6 +196,11 @@ def test_estimated_rectification_in_gen_data(tmp_path):
   assert degrees(rotations[0].T @ R_FIRST) < 0.5 and degrees(rotations[2].T @ R_LAST) < 0.5
   np.testing.assert_array_equal(rotations[1], np.eye(3))
   assert summary.rotations_estimated == 2 and summary.rotations_fallback == 0
+  # Pure rotations (the pure-rotation model) determine no translation: zero rows.
+  trans = str(base) + data_format.TRANS_SUFFIX
+  np.testing.assert_array_equal(data_format.read_translations(trans, 3), np.zeros((3, 3)))
+  assert f'{seq.name}/{base.name}{data_format.TRANS_SUFFIX}' in (
+      tmp_path / 'est' / 'gen_data.files').read_text()
 
 
 def test_estimated_falls_back_and_counts(tmp_path):

@@ -237,13 +237,16 @@ def image_size(path: str) -> Tuple[int, int]:
 # strip of seq_length frames in time order; `<frame_id>_cam.txt` holds the row-major K of one
 # frame at the strip's frame size; train.txt / val.txt list `<folder> <frame_id>`. With gen_data's
 # --rectify, `<frame_id>_rot.txt` holds, per frame of the strip, the rotation R_mi removed from it
-# (gen_data/rectify.py: X_m = R_mi X_i + t, the middle frame m's own is the identity).
+# (gen_data/rectify.py: X_m = R_mi X_i + t, the middle frame m's own is the identity); with
+# --rectify=estimated, `<frame_id>_trans.txt` holds per frame the unit direction of t_mi that the
+# essential matrix gave (0,0,0 where none did: the middle frame, a pure-rotation or fall-back pair).
 
 TRAIN_LIST_NAME = 'train.txt'
 VAL_LIST_NAME = 'val.txt'
 STRIP_SUFFIX = '.jpg'
 CAM_SUFFIX = '_cam.txt'
 ROT_SUFFIX = '_rot.txt'
+TRANS_SUFFIX = '_trans.txt'
 JPEG_QUALITY = 75  # PIL's default: what the original's scipy.misc.imsave wrote.
 
 
@@ -385,6 +388,55 @@ def read_rotations(path: str) -> np.ndarray:
   if not lines:
     raise FormatError(f'{path}: no rotations; regenerate with gen_data --rectify')
   return np.stack([parse_cam_line(line, path) for line in lines])
+
+
+def write_translations(data_dir: str, folder: str, frame_id: str,
+                       translations: np.ndarray) -> str:
+  """Writes `<frame_id>_trans.txt`: one line per strip frame, the unit direction of t_mi.
+
+  Args:
+    data_dir: output root.
+    folder: sub-folder (the sequence name).
+    frame_id: the snippet's file name stem.
+    translations: float [S, 3] in strip order (X_m = R_mi X_i + t_mi); zeros where unknown.
+
+  Returns:
+    The path written. Lines are three comma-separated numbers (%.9f).
+  """
+  t = np.asarray(translations, dtype=np.float64)
+  if t.ndim != 2 or t.shape[1] != 3:
+    raise FormatError(f'write_translations: expected [S, 3] translations, got {t.shape}')
+  path = os.path.join(data_dir, folder, frame_id + TRANS_SUFFIX)
+  with open(path, 'w') as f:
+    f.write(''.join(','.join('%.9f' % v for v in row) + '\n' for row in t))
+  return path
+
+
+def read_translations(path: str, seq_length: int) -> np.ndarray:
+  """Reads `<frame_id>_trans.txt` as float64 [seq_length, 3] (write_translations).
+
+  Raises:
+    FormatError: missing file, or not seq_length lines of three finite numbers, each row a unit
+      vector or zero.
+  """
+  fix = 'regenerate the data with gen_data --rectify=estimated'
+  try:
+    with open(path) as f:
+      lines = [ln for ln in f.read().splitlines() if ln.strip()]
+  except OSError as e:
+    raise FormatError(f'{path}: cannot read the translation directions ({e}); {fix}') from e
+  try:
+    t = np.array([[float(v) for v in ln.split(',')] for ln in lines], dtype=np.float64)
+  except ValueError:
+    raise FormatError(f'{path}: not lines of three comma-separated numbers; {fix}') from None
+  if t.shape != (seq_length, 3) or not np.all(np.isfinite(t)):
+    raise FormatError(f'{path}: expected {seq_length} lines of three finite numbers (one per '
+                      f'strip frame), got shape {t.shape}; {fix}')
+  norms = np.linalg.norm(t, axis=1)
+  if not np.all((norms < 1e-6) | (np.abs(norms - 1.0) < 1e-4)):
+    raise FormatError(f'{path}: a row is neither a unit vector nor zero (norms '
+                      f'{np.round(norms, 4).tolist()}); {fix}')
+  return t
 
 
 # Lists name files, so they are encoded as the file names themselves are (os.fsencode: UTF-8

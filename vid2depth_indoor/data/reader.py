@@ -4,6 +4,10 @@ make_dataset yields dicts:
   'image_stack':    float32 [B, H, W, 3S] in [0, 1]; frame i at channels 3i..3i+2
   'intrinsics':     float32 [B, num_scales, 3, 3]; scale s has fx, fy, cx, cy / 2**s
   'intrinsics_inv': float32 [B, num_scales, 3, 3]
+  'translation_prior': float32 [B, S-1, 3] (make_dataset(translation_priors=True) only): per
+                    egomotion vector k (T_{k <- k+1}) the unit direction of its translation
+                    that gen_data's essential matrices give for rectified strips (zero where
+                    none is known; translation_prior_directions)
 Training: the (strip, camera) pairs are reshuffled every epoch and repeated, decoded in
 parallel, mixed in a shuffle buffer, colour- then scale/crop-augmented (spec section 2), flipped
 if DataConfig.flip_images, batched with drop_remainder and computed ahead of the training step
@@ -38,6 +42,47 @@ from vid2depth_indoor.geometry.intrinsics import intrinsics_pyramid, invert_intr
 # The map functions are plain TensorFlow (no Python control flow on tensors), so autograph's
 # source conversion would only add start-up time: about 2.5 s per training pipeline, measured.
 plain = tf.autograph.experimental.do_not_convert
+
+
+def translation_prior_directions(directions: np.ndarray) -> np.ndarray:
+  """Per egomotion vector, the unit direction of its translation, from `_trans.txt`.
+
+  A rectified strip's frame i has the middle frame m's orientation, so X_m = X_i' + t_mi
+  (gen_data/rectify.py). Egomotion vector k is T_{k <- k+1}: for k + 1 = m its translation is
+  -t_mk, for k = m it is t_m,k+1; a pair without the middle frame has no direction here.
+
+  Args:
+    directions: float [S, 3], `_trans.txt` (unit t_mi, zero where unknown; the middle's zero).
+
+  Returns:
+    float32 [S-1, 3], zero rows where unknown.
+  """
+  d = np.asarray(directions, dtype=np.float64)
+  seq = d.shape[0]
+  middle = seq // 2  # gen_data's target position (gen_data/snippets.py: target_position)
+  out = np.zeros((seq - 1, 3), np.float32)
+  out[middle - 1] = -d[middle - 1]
+  if middle + 1 < seq:
+    out[middle] = d[middle + 1]
+  return out
+
+
+def load_translation_priors(config: DataConfig) -> np.ndarray:
+  """translation_prior_directions of every snippet in the list: float32 [N, S-1, 3].
+
+  Raises:
+    DataError: a `_trans.txt` missing or malformed (naming it and the fix).
+  """
+  priors = []
+  for folder, frame_id in read_entries(config):
+    path = data_format.snippet_paths(config.data_dir, folder, frame_id)[0][
+        :-len(data_format.STRIP_SUFFIX)] + data_format.TRANS_SUFFIX
+    try:
+      directions = data_format.read_translations(path, config.seq_length)
+    except data_format.FormatError as e:
+      raise DataError(f'{e} (--translation_prior_weight reads it)') from None
+    priors.append(translation_prior_directions(directions))
+  return np.stack(priors).astype(np.float32)
 
 
 def load_examples(config: DataConfig, log: Optional[Callable[[str], None]] = None
@@ -152,7 +197,8 @@ def _check_strips_decode(paths: Sequence[str], config: DataConfig,
 
 def make_dataset(config: DataConfig, num_scales: int = NUM_SCALES,
                  training: bool = True,
-                 log: Optional[Callable[[str], None]] = None) -> tf.data.Dataset:
+                 log: Optional[Callable[[str], None]] = None,
+                 translation_priors: bool = False) -> tf.data.Dataset:
   """The tf.data pipeline over `<data_dir>/train.txt`.
 
   Args:
@@ -160,10 +206,13 @@ def make_dataset(config: DataConfig, num_scales: int = NUM_SCALES,
     num_scales: scales of the intrinsics pyramid.
     training: shuffle, repeat and augment (True), or one ordered pass without augmentation.
     log: where the decode check's progress lines go (None: silent).
+    translation_priors: also yield 'translation_prior' (load_translation_priors; mirrored with
+      the strip under flip_images, as the egomotion is: data_format.flip_egomotion).
 
   Returns:
     A dataset of {'image_stack': float32 [B, H, W, 3S], 'intrinsics': float32
-    [B, num_scales, 3, 3], 'intrinsics_inv': float32 [B, num_scales, 3, 3]}.
+    [B, num_scales, 3, 3], 'intrinsics_inv': float32 [B, num_scales, 3, 3]} (and
+    'translation_prior' float32 [B, S-1, 3]).
 
   Raises:
     DataError: see load_examples; also fewer snippets than one training batch.
@@ -176,12 +225,17 @@ def make_dataset(config: DataConfig, num_scales: int = NUM_SCALES,
                     '--batch_size')
   height, width, seq = config.img_height, config.img_width, config.seq_length
   parallel = config.num_parallel_calls or tf.data.AUTOTUNE
-  ds = tf.data.Dataset.from_tensor_slices((tf.constant(paths), tf.constant(cams)))
+  priors = (load_translation_priors(config) if translation_priors
+            else np.zeros((count, seq - 1, 3), np.float32))
+  if config.flip_images:
+    priors[..., 0] *= -1.0  # A mirrored strip moves mirrored: (tx, ty, tz) -> (-tx, ty, tz).
+  ds = tf.data.Dataset.from_tensor_slices((tf.constant(paths), tf.constant(cams),
+                                           tf.constant(priors)))
   if training:
     # Reshuffle the file pairs every epoch (the original's seeded filename queues), forever.
     ds = ds.shuffle(count, seed=config.seed, reshuffle_each_iteration=True).repeat()
-  ds = ds.map(plain(lambda p, k: _decode(p, k, height, seq * width)), num_parallel_calls=parallel,
-              deterministic=True)
+  ds = ds.map(plain(lambda p, k, t: (*_decode(p, k, height, seq * width), t)),
+              num_parallel_calls=parallel, deterministic=True)
   if training:
     # The original's shuffle_batch buffer (min_after_dequeue 2000). Capped at one epoch of
     # examples: the file order is already reshuffled every epoch, and a buffer of uint8 strips
@@ -189,7 +243,7 @@ def make_dataset(config: DataConfig, num_scales: int = NUM_SCALES,
     ds = ds.shuffle(min(config.shuffle_buffer, count), seed=config.seed + 1)
   base_seed = tf.constant([config.seed, 0], tf.int64)
 
-  def prepare(index, image, intrinsics):
+  def prepare(index, image, intrinsics, prior):
     strip = tf.image.convert_image_dtype(image, tf.float32)  # uint8 -> [0, 1]
     if training and config.augment:
       seeds = tf.random.experimental.stateless_split(
@@ -201,15 +255,18 @@ def make_dataset(config: DataConfig, num_scales: int = NUM_SCALES,
       stack = augment.unpack_strip(strip, seq)
     if config.flip_images:
       stack, intrinsics = augment.flip_stack(stack, intrinsics)
-    return tf.ensure_shape(stack, [height, width, 3 * seq]), intrinsics
+    return tf.ensure_shape(stack, [height, width, 3 * seq]), intrinsics, prior
 
   ds = ds.enumerate().map(plain(lambda i, item: prepare(i, *item)), num_parallel_calls=parallel,
                           deterministic=True)
   ds = ds.batch(config.batch_size, drop_remainder=training)
 
-  def pyramid(stack, intrinsics):
+  def pyramid(stack, intrinsics, prior):
     mats = intrinsics_pyramid(intrinsics, num_scales)
-    return {'image_stack': stack, 'intrinsics': mats, 'intrinsics_inv': invert_intrinsics(mats)}
+    batch = {'image_stack': stack, 'intrinsics': mats, 'intrinsics_inv': invert_intrinsics(mats)}
+    if translation_priors:
+      batch['translation_prior'] = prior
+    return batch
 
   # No .prefetch() after it: the parallel map already computes its batches ahead of the training
   # step, and tf.data's PrefetchDataset logs "SEVERE STARVATION: Element ... sat unconsumed for

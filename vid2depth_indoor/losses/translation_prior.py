@@ -1,0 +1,38 @@
+"""The translation-direction prior (LossConfig.translation_prior_weight; a deviation).
+
+gen_data's weak rectification estimates, for every rectified frame pair, an essential matrix
+from the images; its decomposition gives the direction of the translation too (`_trans.txt`,
+reader.translation_prior_directions maps it onto the egomotion vectors). This term pulls the
+pose network's translation towards that direction:
+
+  prior = sum_k valid_k * (1 - cos(t_k, d_k)) / max(sum_k valid_k, 1)
+
+over the batch's egomotion vectors k, where d_k is the unit direction (zero where unknown:
+valid_k = |d_k| > 0.5). It ignores the translation's length (which the essential matrix does not
+give and the photometric loss sets), and it is bounded (at most 2 per pair), so a wrong estimate
+(a mismatched pair, a reversed cheirality) pulls no harder than a right one.
+"""
+
+import tensorflow as tf
+
+# |t| is sqrt(|t|^2 + NORM_EPSILON^2): a zero prediction (an untrained pose net's are about 1e-5)
+# has a defined cosine (0) and a finite gradient, where tf.norm's would be NaN.
+NORM_EPSILON = 1e-12
+
+
+def translation_prior_loss(egomotion: tf.Tensor, directions: tf.Tensor) -> tf.Tensor:
+  """The prior term (unweighted).
+
+  Args:
+    egomotion: float32 [B, S-1, 6], the model's [tx, ty, tz, rx, ry, rz] per vector.
+    directions: float32 [B, S-1, 3], unit directions, zero where unknown.
+
+  Returns:
+    float32 scalar: mean of 1 - cos over the vectors with a direction (0 if there is none).
+  """
+  t = egomotion[..., :3]
+  d = tf.cast(directions, t.dtype)
+  valid = tf.cast(tf.norm(d, axis=-1) > 0.5, t.dtype)
+  norm = tf.sqrt(tf.reduce_sum(tf.square(t), axis=-1) + NORM_EPSILON ** 2)
+  cos = tf.reduce_sum(t * d, axis=-1) / norm
+  return tf.reduce_sum(valid * (1.0 - cos)) / tf.maximum(tf.reduce_sum(valid), 1.0)
