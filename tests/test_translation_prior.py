@@ -194,3 +194,49 @@ def test_the_objective_adds_the_weighted_term():
 def test_a_bad_weight_is_a_one_line_error(weight):
   with pytest.raises(config_lib.ConfigError, match='translation_prior_weight'):
     config_lib.LossConfig(translation_prior_weight=weight)
+
+
+def test_estimated_directions_keep_the_length_and_the_rotation():
+  ego = np.array([[[3.0, 0.0, 4.0, 0.1, 0.2, 0.3], [1.0, 2.0, 2.0, -0.1, 0.0, 0.5]]], np.float32)
+  d = np.array([[[0.0, 1.0, 0.0], [0.0, 0.0, 0.0]]], np.float32)
+  out = translation_prior.with_estimated_directions(tf.constant(ego), tf.constant(d)).numpy()
+  np.testing.assert_allclose(out[0, 0], [0.0, 5.0, 0.0, 0.1, 0.2, 0.3], atol=1e-6)  # |t| = 5
+  np.testing.assert_allclose(out[0, 1], ego[0, 1], atol=1e-7)  # no direction: unchanged
+  # Only the length is the network's: its gradient has no component across the length.
+  t = tf.Variable(ego)
+  with tf.GradientTape() as tape:
+    y = translation_prior.with_estimated_directions(t, tf.constant(d))[0, 0, 1]
+  np.testing.assert_allclose(tape.gradient(y, t).numpy()[0, 0, :3], [0.6, 0.0, 0.8], atol=1e-6)
+
+
+def test_the_losses_warp_with_the_estimated_direction():
+  from vid2depth_indoor.geometry.intrinsics import intrinsics_pyramid, invert_intrinsics
+  from vid2depth_indoor.losses import total as total_loss
+  rng = np.random.default_rng(1)
+  k = data_format.intrinsics_matrix(20, 20, 16, 8)
+  mats = intrinsics_pyramid(tf.constant(np.stack([k, k]).astype(np.float32)),
+                            config_lib.NUM_SCALES)
+  directions = np.zeros((2, 2, 3), np.float32)
+  directions[0, 0] = [0, 0, 1]
+  directions[1, 1] = [0.6, 0.8, 0]
+  batch = {'image_stack': tf.constant(rng.uniform(size=(2, 16, 32, 9)).astype(np.float32)),
+           'intrinsics': mats, 'intrinsics_inv': invert_intrinsics(mats),
+           'translation_prior': tf.constant(directions)}
+  loss = config_lib.LossConfig(translation_direction='estimated')
+  tf.keras.utils.set_random_seed(2)
+  model = model_lib.Vid2DepthModel(config_lib.ExperimentConfig(
+      data=config_lib.DataConfig(img_height=16, img_width=32, batch_size=2), loss=loss))
+  losses, outputs = model.compute_losses(batch, training=False)
+  ego = outputs.egomotion.numpy().copy()
+  for b, k_ in ((0, 0), (1, 1)):  # numpy: |t| along d
+    ego[b, k_, :3] = np.linalg.norm(ego[b, k_, :3]) * directions[b, k_]
+  want = total_loss.compute_losses(batch['image_stack'], outputs.disparities, tf.constant(ego),
+                                   mats, invert_intrinsics(mats), loss)
+  assert float(losses.total) == pytest.approx(float(want.total), rel=1e-5)
+  plain = total_loss.compute_losses(batch['image_stack'], outputs.disparities, outputs.egomotion,
+                                    mats, invert_intrinsics(mats), loss)
+  assert abs(float(plain.total) - float(want.total)) > 1e-6  # the replacement mattered
+  assert loss.uses_translation_directions()
+  assert not config_lib.LossConfig().uses_translation_directions()
+  with pytest.raises(config_lib.ConfigError, match='translation_direction'):
+    config_lib.LossConfig(translation_direction='mocap')

@@ -21,6 +21,7 @@ from typing import Any, Mapping, Optional, Tuple
 NUM_SCALES = 4
 """Disparity scales of the depth network (vid2depth's NUM_SCALES)."""
 
+TRANSLATION_DIRECTIONS = ('network', 'estimated')
 LOSS_MODES = ('paper', 'vid2depth')
 SMOOTH_NORMALIZATIONS = ('none', 'mean')
 WARP_PADDINGS = ('zeros', 'border')
@@ -389,6 +390,12 @@ class LossConfig:
       costs at most 2. 0 (the default): off, as the original. Images only, no ground truth; a
       deviation. In short runs the pose network learns little more than the sequence's mean
       motion (docs/results.md), which is no motion where the camera goes back and forth.
+    translation_direction: the translation the losses warp with, 'network' (the original: the
+      pose network's) or 'estimated' (where `_trans.txt` knows a pair's direction, the pose
+      network's translation length along that direction; the network still sets the length and
+      the rotation, and pairs without a direction keep its translation). Needs the same data as
+      translation_prior_weight; a deviation. The exported egomotion signature stays the
+      network's own.
   """
   loss_mode: str = 'paper'
   reconstr_weight: float = 0.85
@@ -406,9 +413,15 @@ class LossConfig:
   warp_padding: str = 'zeros'
   disp_normalization: str = 'none'
   translation_prior_weight: float = 0.0
+  translation_direction: str = 'network'
+
+  def uses_translation_directions(self) -> bool:
+    """Whether training reads gen_data's `_trans.txt` directions."""
+    return self.translation_prior_weight > 0 or self.translation_direction == 'estimated'
 
   def __post_init__(self):
     _check_choice('loss_mode', self.loss_mode, LOSS_MODES)
+    _check_choice('translation_direction', self.translation_direction, TRANSLATION_DIRECTIONS)
     _check_choice('warp_padding', self.warp_padding, WARP_PADDINGS)
     _check_choice('disp_normalization', self.disp_normalization, DISP_NORMALIZATIONS)
     _check_choice('ssim_mask_pool', self.ssim_mask_pool, ('avg', 'min'))

@@ -90,8 +90,12 @@ class Vid2DepthModel(keras.Model):
                      training: bool = True) -> total_loss.LossOutput:
     """Forward pass and every loss term on one reader batch."""
     outputs = self(batch['image_stack'], training=training)
+    egomotion = outputs.egomotion
+    if self.experiment.loss.translation_direction == 'estimated' and 'translation_prior' in batch:
+      egomotion = translation_prior.with_estimated_directions(egomotion,
+                                                              batch['translation_prior'])
     losses = total_loss.compute_losses(
-        batch['image_stack'], outputs.disparities, outputs.egomotion, batch['intrinsics'],
+        batch['image_stack'], outputs.disparities, egomotion, batch['intrinsics'],
         batch['intrinsics_inv'], self.experiment.loss,
         legacy_mode=self.experiment.model.legacy_mode)
     weight = self.experiment.loss.translation_prior_weight

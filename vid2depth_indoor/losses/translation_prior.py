@@ -1,4 +1,5 @@
-"""The translation-direction prior (LossConfig.translation_prior_weight; a deviation).
+"""The translation directions from the images (LossConfig.translation_prior_weight and
+translation_direction; deviations).
 
 gen_data's weak rectification estimates, for every rectified frame pair, an essential matrix
 from the images; its decomposition gives the direction of the translation too (`_trans.txt`,
@@ -36,3 +37,24 @@ def translation_prior_loss(egomotion: tf.Tensor, directions: tf.Tensor) -> tf.Te
   norm = tf.sqrt(tf.reduce_sum(tf.square(t), axis=-1) + NORM_EPSILON ** 2)
   cos = tf.reduce_sum(t * d, axis=-1) / norm
   return tf.reduce_sum(valid * (1.0 - cos)) / tf.maximum(tf.reduce_sum(valid), 1.0)
+
+
+def with_estimated_directions(egomotion: tf.Tensor, directions: tf.Tensor) -> tf.Tensor:
+  """The egomotion with each known direction put in place of the network's (its length kept).
+
+  LossConfig.translation_direction='estimated': where d_k is known (|d_k| > 0.5) the
+  translation used is |t_k| d_k, so the network sets only its length (and the rotation); the
+  others keep the network's t_k.
+
+  Args:
+    egomotion: float32 [B, S-1, 6].
+    directions: float32 [B, S-1, 3], unit directions, zero where unknown.
+
+  Returns:
+    float32 [B, S-1, 6].
+  """
+  t, r = egomotion[..., :3], egomotion[..., 3:]
+  d = tf.cast(directions, t.dtype)
+  valid = tf.cast(tf.norm(d, axis=-1, keepdims=True) > 0.5, t.dtype)
+  length = tf.sqrt(tf.reduce_sum(tf.square(t), axis=-1, keepdims=True) + NORM_EPSILON ** 2)
+  return tf.concat([valid * length * d + (1.0 - valid) * t, r], axis=-1)
