@@ -13,6 +13,8 @@ from vid2depth_indoor import model as model_lib
 from vid2depth_indoor.data import format as data_format
 from vid2depth_indoor.data import reader
 from vid2depth_indoor.evaluation import egomotion
+from vid2depth_indoor.geometry.intrinsics import intrinsics_pyramid, invert_intrinsics
+from vid2depth_indoor.losses import total as total_loss
 from vid2depth_indoor.losses import translation_prior
 
 K = data_format.intrinsics_matrix(250.0, 250.0, 160.0, 120.0)
@@ -159,18 +161,22 @@ def test_a_missing_directions_file_names_it_and_the_fix(tmp_path):
     reader.make_dataset(config, training=False, translation_priors=True)
 
 
-def test_the_objective_adds_the_weighted_term():
-  rng = np.random.default_rng(0)
+def _batch(directions, seed):
+  """A reader-like batch of 2 random 16x32 snippets with the given directions [2, 2, 3]."""
+  rng = np.random.default_rng(seed)
   k = data_format.intrinsics_matrix(20, 20, 16, 8)
-  from vid2depth_indoor.geometry.intrinsics import intrinsics_pyramid, invert_intrinsics
   mats = intrinsics_pyramid(tf.constant(np.stack([k, k]).astype(np.float32)),
                             config_lib.NUM_SCALES)
+  return {'image_stack': tf.constant(rng.uniform(size=(2, 16, 32, 9)).astype(np.float32)),
+          'intrinsics': mats, 'intrinsics_inv': invert_intrinsics(mats),
+          'translation_prior': tf.constant(directions)}
+
+
+def test_the_objective_adds_the_weighted_term():
   directions = np.zeros((2, 2, 3), np.float32)
   directions[:, 0] = [0, 0, 1]
   directions[1, 1] = [1, 0, 0]
-  batch = {'image_stack': tf.constant(rng.uniform(size=(2, 16, 32, 9)).astype(np.float32)),
-           'intrinsics': mats, 'intrinsics_inv': invert_intrinsics(mats),
-           'translation_prior': tf.constant(directions)}
+  batch = _batch(directions, 0)
   data = config_lib.DataConfig(img_height=16, img_width=32, batch_size=2)
   totals = {}
   for weight in (0.0, 0.5):
@@ -210,18 +216,11 @@ def test_estimated_directions_keep_the_length_and_the_rotation():
 
 
 def test_the_losses_warp_with_the_estimated_direction():
-  from vid2depth_indoor.geometry.intrinsics import intrinsics_pyramid, invert_intrinsics
-  from vid2depth_indoor.losses import total as total_loss
-  rng = np.random.default_rng(1)
-  k = data_format.intrinsics_matrix(20, 20, 16, 8)
-  mats = intrinsics_pyramid(tf.constant(np.stack([k, k]).astype(np.float32)),
-                            config_lib.NUM_SCALES)
   directions = np.zeros((2, 2, 3), np.float32)
   directions[0, 0] = [0, 0, 1]
   directions[1, 1] = [0.6, 0.8, 0]
-  batch = {'image_stack': tf.constant(rng.uniform(size=(2, 16, 32, 9)).astype(np.float32)),
-           'intrinsics': mats, 'intrinsics_inv': invert_intrinsics(mats),
-           'translation_prior': tf.constant(directions)}
+  batch = _batch(directions, 1)
+  mats = batch['intrinsics']
   loss = config_lib.LossConfig(translation_direction='estimated')
   tf.keras.utils.set_random_seed(2)
   model = model_lib.Vid2DepthModel(config_lib.ExperimentConfig(
