@@ -1,0 +1,188 @@
+"""How much of the camera's motion the training strips, gen_data's estimates and a pose network
+carry (scripts/motion_report.py; docs/results.md, "Why TUM does not learn: the pose network").
+
+For every strip of a gen_data folder whose frames have ground-truth poses, the true direction
+of each egomotion vector's translation (T_{k <- k+1}, as the model predicts it) in the strip's
+own frames: a rectified frame i has the middle frame's orientation (its pose turned by R_mi^T,
+the rotation gen_data removed, `_rot.txt`). Against it:
+  - the resultant length of the true unit directions: 1 if the camera always moves the same way,
+    0 if it goes back and forth; a pose network that learns only the mean motion is right by
+    about this much;
+  - the cosine of gen_data's essential-matrix directions (`_trans.txt`, --rectify=estimated);
+  - the cosine of a SavedModel's `egomotion` signature on the strips.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+from typing import Dict, List, Optional, Sequence
+
+import numpy as np
+
+from vid2depth_indoor.data import format as data_format
+from vid2depth_indoor.data import reader
+from vid2depth_indoor.evaluation import egomotion
+
+
+class MotionReportError(Exception):
+  """A data_dir, sequence or model the report cannot use (the message names it and the fix)."""
+
+
+def strip_frame_indices(frame_id: str, target_index: int, seq_length: int,
+                        sample_every: int) -> List[int]:
+  """Source-frame indices of a strip: target + (j - S//2) * stride * sample_every, where a
+  `<stamp>_s<N>` strip has snippet stride N (gen_data/snippets.py) and others 1."""
+  stride = 1
+  stem, sep, suffix = frame_id.rpartition('_s')
+  if sep and stem and suffix.isdigit():
+    stride = int(suffix)
+  step = stride * sample_every
+  return [target_index + (j - seq_length // 2) * step for j in range(seq_length)]
+
+
+def strip_stamp(frame_id: str) -> str:
+  """The target frame's stamp of a strip's frame id (the `_s<N>` suffix dropped)."""
+  stem, sep, suffix = frame_id.rpartition('_s')
+  return stem if sep and stem and suffix.isdigit() else frame_id
+
+
+def true_directions(poses: Sequence[Sequence[float]],
+                    rotations: Optional[np.ndarray]) -> np.ndarray:
+  """Unit translation directions of a strip's egomotion vectors, float64 [S-1, 3].
+
+  Args:
+    poses: S TUM poses (tx, ty, tz, qx, qy, qz, qw), camera to world, in strip order.
+    rotations: the strip's R_mi [S, 3, 3] (`_rot.txt`), or None for unrectified strips.
+  """
+  poses = np.asarray(poses, dtype=np.float64)
+  if rotations is not None:
+    turned = []
+    for pose, r_mi in zip(poses, rotations):
+      r_wi = egomotion.pose_to_matrix(pose)[:3, :3]
+      turned.append(np.r_[pose[:3], egomotion.matrix_to_quaternion(r_wi @ np.asarray(r_mi).T)])
+    poses = np.array(turned)
+  t = egomotion.snippet_egomotion_from_poses(poses)[:, :3]
+  return t / np.maximum(np.linalg.norm(t, axis=1, keepdims=True), 1e-12)
+
+
+def resultant_length(units: np.ndarray) -> float:
+  """|mean of unit vectors [N, 3]|: 1 for one direction throughout, 0 for balanced ones."""
+  units = np.asarray(units, dtype=np.float64).reshape(-1, 3)
+  return float(np.linalg.norm(units.mean(axis=0))) if len(units) else float('nan')
+
+
+@dataclasses.dataclass
+class FolderMotion:
+  """One sequence's strips: the true unit directions and the cosines against them."""
+  folder: str
+  strips: int = 0
+  truth: List[np.ndarray] = dataclasses.field(default_factory=list)
+  estimated_cos: List[float] = dataclasses.field(default_factory=list)
+  model_cos: List[float] = dataclasses.field(default_factory=list)
+
+
+def _cos(a: np.ndarray, unit: np.ndarray) -> float:
+  return float(a @ unit / max(float(np.linalg.norm(a)), 1e-12))
+
+
+def motion_report(data_dir: str, model_dir: str = '', max_strips: int = 0,
+                  log=None, egomotion_fn=None) -> List[FolderMotion]:
+  """The report over a gen_data folder's train.txt (see the module docstring).
+
+  Args:
+    data_dir: gen_data output (its gen_data.json names the sequences and their split).
+    model_dir: optional exported SavedModel (its `egomotion` signature is scored too).
+    max_strips: at most this many strips per sequence, evenly spread (0: all).
+    log: optional callable(str) for progress.
+    egomotion_fn: instead of model_dir, a callable(uint8 [1, H, W, 3S]) -> float [1, S-1, 6].
+
+  Raises:
+    MotionReportError: no gen_data.json, a sequence that cannot be read, no strip with poses.
+  """
+  from gen_data import common  # pylint: disable=import-outside-toplevel
+  from gen_data import tum  # pylint: disable=import-outside-toplevel
+  import io  # pylint: disable=import-outside-toplevel
+  record_path = os.path.join(data_dir, 'gen_data.json')
+  try:
+    with open(record_path) as f:
+      record = json.load(f)
+    config = record['config']
+    folders = list(record['folders'])
+  except (OSError, ValueError, KeyError, TypeError) as e:
+    raise MotionReportError(f'{record_path}: cannot read gen_data\'s record ({e}); pass a '
+                            '--data_dir that gen_data wrote') from None
+  dataset_dirs = [d.strip() for d in str(config['dataset_dir']).split(',') if d.strip()]
+  seq_length, sample_every = int(config['seq_length']), int(config['sample_every'])
+  rectified = config.get('rectify', 'none') != 'none'
+  signature = egomotion_fn
+  if model_dir:
+    import tensorflow as tf  # pylint: disable=import-outside-toplevel
+    try:
+      loaded = tf.saved_model.load(model_dir).signatures['egomotion']
+      signature = lambda stack: loaded(image_stack=stack)['egomotion'].numpy()  # pylint: disable=unnecessary-lambda-assignment
+    except (OSError, KeyError, ValueError) as e:
+      raise MotionReportError(f'{model_dir}: not an exported model with an egomotion '
+                              f'signature ({e}); pass export.py\'s --export_dir') from None
+  entries: Dict[str, List[str]] = {}
+  for folder, frame_id in data_format.read_split_list(os.path.join(data_dir, 'train.txt')):
+    entries.setdefault(folder, []).append(frame_id)
+  out = []
+  for folder, dataset_dir in zip(folders, dataset_dirs):
+    try:
+      frames = tum.load_tum_sequence(dataset_dir, float(config['max_difference']),
+                                     common.Reporter(prefix='motion_report', err=io.StringIO(),
+                                                     quiet=True)).frames
+    except tum.SequenceError as e:
+      raise MotionReportError(str(e)) from None
+    index = {f.stamp: i for i, f in enumerate(frames)}
+    ids = entries.get(folder, [])
+    if max_strips and len(ids) > max_strips:
+      ids = [ids[i] for i in np.linspace(0, len(ids) - 1, max_strips).astype(int)]
+    report = FolderMotion(folder)
+    for frame_id in ids:
+      target = index.get(strip_stamp(frame_id))
+      if target is None:
+        continue
+      indices = strip_frame_indices(frame_id, target, seq_length, sample_every)
+      if min(indices) < 0 or max(indices) >= len(frames) or any(
+          frames[i].pose is None for i in indices):
+        continue
+      base = os.path.join(data_dir, folder, frame_id)
+      rotations = data_format.read_rotations(base + data_format.ROT_SUFFIX) if rectified else None
+      truth = true_directions([frames[i].pose for i in indices], rotations)
+      report.strips += 1
+      report.truth.append(truth)
+      if os.path.exists(base + data_format.TRANS_SUFFIX):
+        prior = reader.translation_prior_directions(
+            data_format.read_translations(base + data_format.TRANS_SUFFIX, seq_length))
+        report.estimated_cos += [_cos(p, u) for p, u in zip(prior, truth)
+                                 if np.linalg.norm(p) > 0.5]
+      if signature is not None:
+        stack = np.concatenate(data_format.split_strip(
+            data_format.read_image(base + data_format.STRIP_SUFFIX), seq_length), axis=-1)
+        ego = np.asarray(signature(stack[np.newaxis]))[0]
+        report.model_cos += [_cos(e[:3], u) for e, u in zip(ego, truth)]
+    if log:
+      log(f'{folder}: {report.strips} strips with poses')
+    out.append(report)
+  if not any(r.strips for r in out):
+    raise MotionReportError(f'{data_dir}: no strip of train.txt has ground-truth poses for all '
+                            'its frames; the report needs a sequence with groundtruth.txt')
+  return out
+
+
+def summary_lines(reports: Sequence[FolderMotion]) -> List[str]:
+  """A markdown table, one row per sequence."""
+  lines = ['| sequence | strips | resultant length of the true directions | essential matrix: '
+           'median cosine, share > 0.8, share reversed | model: mean cosine |',
+           '| --- | --- | --- | --- | --- |']
+  for r in reports:
+    est = np.array(r.estimated_cos)
+    est_text = (f'{np.median(est):.3f}, {np.mean(est > 0.8):.2f}, {np.mean(est < 0):.2f} '
+                f'({len(est)} vectors)' if len(est) else '-')
+    model = f'{np.mean(r.model_cos):.3f}' if r.model_cos else '-'
+    truth = resultant_length(np.concatenate(r.truth)) if r.truth else float('nan')
+    lines.append(f'| {r.folder} | {r.strips} | {truth:.2f} | {est_text} | {model} |')
+  return lines
