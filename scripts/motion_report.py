@@ -28,6 +28,8 @@ from vid2depth_indoor import app_flags  # pylint: disable=wrong-import-position
 FLAGS = flags.FLAGS
 flags.DEFINE_string('data_dir', '', 'gen_data output whose sequences have groundtruth.txt.')
 flags.DEFINE_string('model_dir', '', 'Optional exported SavedModel to score (export.py).')
+flags.DEFINE_string('plot', '', 'Optional PNG: the true (and predicted) translation direction '
+                    'of each stride-1 strip along the sequence (needs matplotlib).')
 flags.DEFINE_integer('max_strips', 0, 'At most this many strips per sequence, evenly spread '
                      '(0: every one).', lower_bound=0)
 
@@ -44,6 +46,12 @@ def main(argv):
   except (motion.MotionReportError, data_format.FormatError) as e:
     app_flags.fail(str(e))
   print('\n'.join(motion.summary_lines(reports)))
+  if FLAGS.plot:
+    from vid2depth_indoor.evaluation import figures  # pylint: disable=import-outside-toplevel
+    if not figures.have_matplotlib():
+      app_flags.fail(f'--plot: {figures.NO_MATPLOTLIB}')
+    motion.direction_plot(FLAGS.plot, reports)
+    print(f'motion_report: wrote {FLAGS.plot}')
 
 
 if __name__ == '__main__':

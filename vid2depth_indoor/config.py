@@ -388,8 +388,8 @@ class LossConfig:
       (`_trans.txt`, written with --rectify=estimated): the mean over the pairs with a known
       direction of 1 - cos(t_predicted, t_estimated), bounded in [0, 2] so that a wrong estimate
       costs at most 2. 0 (the default): off, as the original. Images only, no ground truth; a
-      deviation. In short runs the pose network learns little more than the sequence's mean
-      motion (docs/results.md), which is no motion where the camera goes back and forth.
+      deviation. In short runs the pose network follows a camera whose direction changes slowly
+      but not one that goes back and forth (docs/results.md, TUM fr1/xyz).
     translation_direction: the translation the losses warp with, 'network' (the original: the
       pose network's) or 'estimated' (where `_trans.txt` knows a pair's direction, the pose
       network's translation length along that direction; the network still sets the length and

@@ -85,3 +85,14 @@ def test_the_program_prints_the_table_and_refuses_a_folder_without_a_record(
   assert bad.returncode == 1
   lines = [ln for ln in bad.stderr.splitlines() if ln.strip()]
   assert len(lines) == 1 and 'gen_data.json' in lines[0] and '--data_dir' in lines[0]
+
+
+def test_the_direction_plot_has_a_row_per_sequence(rectified_synthetic, tmp_path):
+  from PIL import Image  # pylint: disable=import-outside-toplevel
+  (report,) = motion.motion_report(str(rectified_synthetic),
+                                   egomotion_fn=lambda stack: np.ones((1, 2, 6)))
+  assert report.strides == [1] * 13 and len(report.model) == 13
+  path = tmp_path / 'directions.png'
+  motion.direction_plot(str(path), [report, report])
+  with Image.open(path) as im:
+    assert im.size == (750, 380)  # 7.5 x 1.9 inches a row at 100 dpi

@@ -81,6 +81,8 @@ class FolderMotion:
   truth: List[np.ndarray] = dataclasses.field(default_factory=list)
   estimated_cos: List[float] = dataclasses.field(default_factory=list)
   model_cos: List[float] = dataclasses.field(default_factory=list)
+  strides: List[int] = dataclasses.field(default_factory=list)
+  model: List[np.ndarray] = dataclasses.field(default_factory=list)
 
 
 def _cos(a: np.ndarray, unit: np.ndarray) -> float:
@@ -154,6 +156,7 @@ def motion_report(data_dir: str, model_dir: str = '', max_strips: int = 0,
       truth = true_directions([frames[i].pose for i in indices], rotations)
       report.strips += 1
       report.truth.append(truth)
+      report.strides.append((indices[1] - indices[0]) // sample_every)
       if os.path.exists(base + data_format.TRANS_SUFFIX):
         prior = reader.translation_prior_directions(
             data_format.read_translations(base + data_format.TRANS_SUFFIX, seq_length))
@@ -163,6 +166,7 @@ def motion_report(data_dir: str, model_dir: str = '', max_strips: int = 0,
         stack = np.concatenate(data_format.split_strip(
             data_format.read_image(base + data_format.STRIP_SUFFIX), seq_length), axis=-1)
         ego = np.asarray(signature(stack[np.newaxis]))[0]
+        report.model.append(ego[:, :3])
         report.model_cos += [_cos(e[:3], u) for e, u in zip(ego, truth)]
     if log:
       log(f'{folder}: {report.strips} strips with poses')
@@ -186,3 +190,29 @@ def summary_lines(reports: Sequence[FolderMotion]) -> List[str]:
     truth = resultant_length(np.concatenate(r.truth)) if r.truth else float('nan')
     lines.append(f'| {r.folder} | {r.strips} | {truth:.2f} | {est_text} | {model} |')
   return lines
+
+
+def direction_plot(path: str, reports: Sequence[FolderMotion]) -> None:
+  """PNG: per sequence, the x, y and z of the true unit direction of each stride-1 strip's
+  first egomotion vector in train.txt order, and the model's (scaled to unit length) if scored.
+  Needs matplotlib (the `charts` extra)."""
+  from matplotlib.figure import Figure  # pylint: disable=import-outside-toplevel
+  fig = Figure(figsize=(7.5, 1.9 * len(reports)), dpi=100)
+  for row, r in enumerate(reports):
+    picks = [i for i, s in enumerate(r.strides) if s == 1]
+    truth = np.array([r.truth[i][0] for i in picks]).reshape(-1, 3)
+    for col, axis in enumerate('xyz'):
+      ax = fig.add_subplot(len(reports), 3, 3 * row + col + 1)
+      ax.plot(truth[:, col], color='black', lw=1.0, label='true')
+      if r.model:
+        model = np.array([r.model[i][0] for i in picks]).reshape(-1, 3)
+        model = model / np.maximum(np.linalg.norm(model, axis=1, keepdims=True), 1e-12)
+        ax.plot(model[:, col], color='tab:red', lw=1.0, label='pose network')
+      ax.set_ylim(-1.05, 1.05)
+      ax.axhline(0.0, color='grey', lw=0.5)
+      ax.tick_params(labelsize=6)
+      ax.set_title(f'{r.folder}: t_{axis}', fontsize=7)
+      if row == 0 and col == 0:
+        ax.legend(fontsize=6, loc='lower left')
+  fig.tight_layout()
+  fig.savefig(path, dpi=100)
