@@ -390,6 +390,11 @@ def read_rotations(path: str) -> np.ndarray:
   return np.stack([parse_cam_line(line, path) for line in lines])
 
 
+def translations_path(data_dir: str, folder: str, frame_id: str) -> str:
+  """`<data_dir>/<folder>/<frame_id>_trans.txt` of one snippet."""
+  return os.path.join(data_dir, folder, frame_id + TRANS_SUFFIX)
+
+
 def write_translations(data_dir: str, folder: str, frame_id: str,
                        translations: np.ndarray) -> str:
   """Writes `<frame_id>_trans.txt`: one line per strip frame, the unit direction of t_mi.
@@ -406,7 +411,7 @@ def write_translations(data_dir: str, folder: str, frame_id: str,
   t = np.asarray(translations, dtype=np.float64)
   if t.ndim != 2 or t.shape[1] != 3:
     raise FormatError(f'write_translations: expected [S, 3] translations, got {t.shape}')
-  path = os.path.join(data_dir, folder, frame_id + TRANS_SUFFIX)
+  path = translations_path(data_dir, folder, frame_id)
   with open(path, 'w') as f:
     f.write(''.join(','.join('%.9f' % v for v in row) + '\n' for row in t))
   return path

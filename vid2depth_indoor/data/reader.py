@@ -75,8 +75,7 @@ def load_translation_priors(config: DataConfig) -> np.ndarray:
   """
   priors = []
   for folder, frame_id in read_entries(config):
-    path = data_format.snippet_paths(config.data_dir, folder, frame_id)[0][
-        :-len(data_format.STRIP_SUFFIX)] + data_format.TRANS_SUFFIX
+    path = data_format.translations_path(config.data_dir, folder, frame_id)
     try:
       directions = data_format.read_translations(path, config.seq_length)
     except data_format.FormatError as e:
@@ -225,16 +224,18 @@ def make_dataset(config: DataConfig, num_scales: int = NUM_SCALES,
                     '--batch_size')
   height, width, seq = config.img_height, config.img_width, config.seq_length
   parallel = config.num_parallel_calls or tf.data.AUTOTUNE
-  priors = (load_translation_priors(config) if translation_priors
-            else np.zeros((count, seq - 1, 3), np.float32))
-  if config.flip_images:
-    priors[..., 0] *= -1.0  # A mirrored strip moves mirrored: (tx, ty, tz) -> (-tx, ty, tz).
-  ds = tf.data.Dataset.from_tensor_slices((tf.constant(paths), tf.constant(cams),
-                                           tf.constant(priors)))
+  # The directions travel with their strip only when asked for (nothing extra otherwise).
+  extra = ()
+  if translation_priors:
+    priors = load_translation_priors(config)
+    if config.flip_images:
+      priors[..., 0] *= -1.0  # A mirrored strip moves mirrored: (tx, ty, tz) -> (-tx, ty, tz).
+    extra = (tf.constant(priors),)
+  ds = tf.data.Dataset.from_tensor_slices((tf.constant(paths), tf.constant(cams)) + extra)
   if training:
     # Reshuffle the file pairs every epoch (the original's seeded filename queues), forever.
     ds = ds.shuffle(count, seed=config.seed, reshuffle_each_iteration=True).repeat()
-  ds = ds.map(plain(lambda p, k, t: (*_decode(p, k, height, seq * width), t)),
+  ds = ds.map(plain(lambda p, k, *t: (*_decode(p, k, height, seq * width), *t)),
               num_parallel_calls=parallel, deterministic=True)
   if training:
     # The original's shuffle_batch buffer (min_after_dequeue 2000). Capped at one epoch of
@@ -243,7 +244,7 @@ def make_dataset(config: DataConfig, num_scales: int = NUM_SCALES,
     ds = ds.shuffle(min(config.shuffle_buffer, count), seed=config.seed + 1)
   base_seed = tf.constant([config.seed, 0], tf.int64)
 
-  def prepare(index, image, intrinsics, prior):
+  def prepare(index, image, intrinsics, *prior):
     strip = tf.image.convert_image_dtype(image, tf.float32)  # uint8 -> [0, 1]
     if training and config.augment:
       seeds = tf.random.experimental.stateless_split(
@@ -255,17 +256,17 @@ def make_dataset(config: DataConfig, num_scales: int = NUM_SCALES,
       stack = augment.unpack_strip(strip, seq)
     if config.flip_images:
       stack, intrinsics = augment.flip_stack(stack, intrinsics)
-    return tf.ensure_shape(stack, [height, width, 3 * seq]), intrinsics, prior
+    return (tf.ensure_shape(stack, [height, width, 3 * seq]), intrinsics, *prior)
 
   ds = ds.enumerate().map(plain(lambda i, item: prepare(i, *item)), num_parallel_calls=parallel,
                           deterministic=True)
   ds = ds.batch(config.batch_size, drop_remainder=training)
 
-  def pyramid(stack, intrinsics, prior):
+  def pyramid(stack, intrinsics, *prior):
     mats = intrinsics_pyramid(intrinsics, num_scales)
     batch = {'image_stack': stack, 'intrinsics': mats, 'intrinsics_inv': invert_intrinsics(mats)}
-    if translation_priors:
-      batch['translation_prior'] = prior
+    if prior:
+      batch['translation_prior'] = prior[0]
     return batch
 
   # No .prefetch() after it: the parallel map already computes its batches ahead of the training

@@ -17,7 +17,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
-from typing import Dict, List, Optional, Sequence
+from typing import Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 
@@ -30,22 +30,25 @@ class MotionReportError(Exception):
   """A data_dir, sequence or model the report cannot use (the message names it and the fix)."""
 
 
-def strip_frame_indices(frame_id: str, target_index: int, seq_length: int,
-                        sample_every: int) -> List[int]:
-  """Source-frame indices of a strip: target + (j - S//2) * stride * sample_every, where a
-  `<stamp>_s<N>` strip has snippet stride N (gen_data/snippets.py) and others 1."""
-  stride = 1
+def parse_strip_id(frame_id: str) -> Tuple[str, int]:
+  """(target stamp, snippet stride) of a strip's frame id: gen_data/snippets.py's snippet_name
+  appends `_s<N>` for a stride N > 1."""
   stem, sep, suffix = frame_id.rpartition('_s')
   if sep and stem and suffix.isdigit():
-    stride = int(suffix)
-  step = stride * sample_every
+    return stem, int(suffix)
+  return frame_id, 1
+
+
+def strip_frame_indices(frame_id: str, target_index: int, seq_length: int,
+                        sample_every: int) -> List[int]:
+  """Source-frame indices of a strip: target + (j - S//2) * stride * sample_every."""
+  step = parse_strip_id(frame_id)[1] * sample_every
   return [target_index + (j - seq_length // 2) * step for j in range(seq_length)]
 
 
 def strip_stamp(frame_id: str) -> str:
   """The target frame's stamp of a strip's frame id (the `_s<N>` suffix dropped)."""
-  stem, sep, suffix = frame_id.rpartition('_s')
-  return stem if sep and stem and suffix.isdigit() else frame_id
+  return parse_strip_id(frame_id)[0]
 
 
 def true_directions(poses: Sequence[Sequence[float]],
@@ -123,10 +126,12 @@ def motion_report(data_dir: str, model_dir: str = '', max_strips: int = 0,
     import tensorflow as tf  # pylint: disable=import-outside-toplevel
     try:
       loaded = tf.saved_model.load(model_dir).signatures['egomotion']
-      signature = lambda stack: loaded(image_stack=stack)['egomotion'].numpy()  # pylint: disable=unnecessary-lambda-assignment
     except (OSError, KeyError, ValueError) as e:
       raise MotionReportError(f'{model_dir}: not an exported model with an egomotion '
                               f'signature ({e}); pass export.py\'s --export_dir') from None
+
+    def signature(stack):
+      return loaded(image_stack=stack)['egomotion'].numpy()
   entries: Dict[str, List[str]] = {}
   for folder, frame_id in data_format.read_split_list(os.path.join(data_dir, 'train.txt')):
     entries.setdefault(folder, []).append(frame_id)
@@ -156,10 +161,11 @@ def motion_report(data_dir: str, model_dir: str = '', max_strips: int = 0,
       truth = true_directions([frames[i].pose for i in indices], rotations)
       report.strips += 1
       report.truth.append(truth)
-      report.strides.append((indices[1] - indices[0]) // sample_every)
-      if os.path.exists(base + data_format.TRANS_SUFFIX):
+      report.strides.append(parse_strip_id(frame_id)[1])
+      trans = data_format.translations_path(data_dir, folder, frame_id)
+      if os.path.exists(trans):
         prior = reader.translation_prior_directions(
-            data_format.read_translations(base + data_format.TRANS_SUFFIX, seq_length))
+            data_format.read_translations(trans, seq_length))
         report.estimated_cos += [_cos(p, u) for p, u in zip(prior, truth)
                                  if np.linalg.norm(p) > 0.5]
       if signature is not None:
