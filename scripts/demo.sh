@@ -5,7 +5,9 @@
 #   -> export SavedModels -> ELWF + median filter -> evaluation table, preview images, an example
 #   grid (examples.png) and the unflipped model's learning curve (learning_curve.png; both need
 #   matplotlib, the `charts` extra).
-# Usage: scripts/demo.sh [work folder, default ./demo_output]
+# Usage: scripts/demo.sh [work folder, default ./demo_output] [training seed]
+#   The training seed (train.py --seed: initial weights and snippet order) defaults to the
+#   flagfiles' (train.py's default, 8964); README "The demo" reports three seeds.
 # Training settings come from the flagfiles (synthetic_demo.flags, synthetic_demo_flipped.flags)
 # at every run. Idempotent: a rerun reuses every finished step whose settings are unchanged
 # (each step's .demo_done marker records them); a step whose settings or inputs changed, e.g.
@@ -24,9 +26,15 @@ set -euo pipefail
 export TF_CPP_MIN_LOG_LEVEL="${TF_CPP_MIN_LOG_LEVEL:-2}"
 
 WORK="$(realpath -m "${1:-./demo_output}")"
+TRAIN_SEED="${2:-}"
+if [ -n "$TRAIN_SEED" ] && ! [[ "$TRAIN_SEED" =~ ^[0-9]+$ ]]; then
+  echo "[demo] training seed '$TRAIN_SEED' is not a non-negative integer (usage: scripts/demo.sh" \
+    "[work folder] [training seed])" >&2
+  exit 2
+fi
 FLAGS_DIR="$(realpath -m "${VID2DEPTH_DEMO_FLAGS_DIR:-$ROOT/vid2depth_indoor/flagfiles}")"
 NUM_FRAMES="${VID2DEPTH_DEMO_FRAMES:-200}"  # 200: 6.7 s of hand-held camera at 30 Hz
-SEED=0                 # any seed but config.SYNTHETIC_HELD_OUT_SEED
+SEED=0                 # the rendered room's: any seed but config.SYNTHETIC_HELD_OUT_SEED
 RENDER_W=320; RENDER_H=240
 SAMPLE_EVERY=5         # the paper's one frame in five: 40 training frames, 160 test frames
 # The flagfiles fix the network size (160x96), the loss and the step count; read at every run.
@@ -128,15 +136,17 @@ for MEMBER in unflipped flipped; do
   CKPT="$WORK/checkpoints/$MEMBER"
   MEMBER_STEPS=$(flag_value train_steps "$MEMBER_FLAGS")
   VAL_FREQ=$(( (MEMBER_STEPS + 7) / 8 )); [ "$VAL_FREQ" -ge 1 ] || VAL_FREQ=1
+  # The member's own flags after its flagfile: the training seed, when given, and validation.
   # Only the unflipped member validates: its curve is the one drawn (validation changes no
   # weight; skipping it saved the flipped member about 20 s).
-  VAL_ARGS=(); VAL_TEXT="no validation"
+  MEMBER_ARGS=(); VAL_TEXT="no validation"
+  [ -z "$TRAIN_SEED" ] || { MEMBER_ARGS+=(--seed="$TRAIN_SEED"); VAL_TEXT="seed $TRAIN_SEED, $VAL_TEXT"; }
   if [ "$MEMBER" = unflipped ]; then
-    VAL_ARGS=(--val_list="$DATA/test.txt" --val_freq=$VAL_FREQ --val_max_frames=$VAL_MAX_FRAMES)
-    VAL_TEXT="validating every $VAL_FREQ"
+    MEMBER_ARGS+=(--val_list="$DATA/test.txt" --val_freq=$VAL_FREQ --val_max_frames=$VAL_MAX_FRAMES)
+    VAL_TEXT="${VAL_TEXT%no validation}validating every $VAL_FREQ"
   fi
   # The settings: the flagfile's flags as train.py reads them, then the demo's own.
-  TRAIN_SETTINGS="$MEMBER_FLAGS"$'\n'"$(printf '%s\n' ${VAL_ARGS[@]+"${VAL_ARGS[@]}"})"
+  TRAIN_SETTINGS="$MEMBER_FLAGS"$'\n'"$(printf '%s\n' ${MEMBER_ARGS[@]+"${MEMBER_ARGS[@]}"})"
   if needs_run "$CKPT" "$TRAIN_SETTINGS" "$DATA"; then
     # An interrupted run resumes; one with other settings or older data starts afresh.
     if [ -d "$CKPT" ] && { [ "$(cat "$CKPT/.demo_started" 2>/dev/null)" != "$TRAIN_SETTINGS" ] ||
@@ -149,7 +159,7 @@ for MEMBER in unflipped flipped; do
       "progress in $LOGS/train_$MEMBER.log)"
     # Progress lines (steps/s, ETA, validation) are shown as they come; all goes to the log.
     if ! "$PY" -u "$ROOT/vid2depth_indoor/train.py" --flagfile="$FLAGFILE" --data_dir="$DATA" \
-        --checkpoint_dir="$CKPT" ${VAL_ARGS[@]+"${VAL_ARGS[@]}"} 2>&1 |
+        --checkpoint_dir="$CKPT" ${MEMBER_ARGS[@]+"${MEMBER_ARGS[@]}"} 2>&1 |
         tee "$LOGS/train_$MEMBER.log" |
         grep --line-buffered -E '^(step |val step |done at|batch-norm|resuming|error|learning_c)'
     then

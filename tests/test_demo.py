@@ -48,6 +48,18 @@ def test_demo_sources_setup_env_like_test_sh():
   assert any('minutes on a 2-core CPU' in ln for ln in demo[:first])
 
 
+def test_demo_rejects_a_training_seed_that_is_not_an_integer(tmp_path):
+  work = tmp_path / 'demo'
+  result = subprocess.run(['bash', str(DEMO), str(work), '1.5'], capture_output=True, text=True,
+                          timeout=300)
+  assert result.returncode == 2, result.stderr
+  errors = [ln for ln in result.stderr.splitlines() if ln.strip()]
+  assert errors[-1] == ("[demo] training seed '1.5' is not a non-negative integer (usage: "
+                        "scripts/demo.sh [work folder] [training seed])"), result.stderr
+  assert 'Traceback' not in result.stderr
+  assert not work.exists()  # Nothing was started.
+
+
 def test_demo_flagfiles_give_a_valid_network_size():
   from vid2depth_indoor import app_flags  # pylint: disable=import-outside-toplevel
   # As demo.sh reads it: nested flagfiles expanded, the last value wins.
