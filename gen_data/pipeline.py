@@ -5,7 +5,8 @@ Output (spec section 1 plus the test list, INTERFACES.md):
   <data_dir>/<folder>/<frame_id>_cam.txt  K scaled to img_width x img_height
   <data_dir>/<folder>/<frame_id>_rot.txt  --rectify only: the rotation removed per strip frame
   <data_dir>/<folder>/<frame_id>_trans.txt  --rectify=estimated only: the unit direction of the
-                                          translation per strip frame (zero where unknown)
+                                          translation per strip frame and its length in units
+                                          of the target's mean inverse depth (zero where unknown)
   <data_dir>/train.txt (and val.txt)      `<folder> <frame_id>` per snippet
   <data_dir>/test.txt                     format.write_test_list
   <data_dir>/gen_data.json                the options and counts of the run (depth_scale, ...)
@@ -195,8 +196,9 @@ def snippet_frames(snippet: Tuple[int, ...], resized: Dict[int, np.ndarray],
 
   Returns:
     (S frames uint8 [h, w, 3], the rotations removed float64 [S, 3, 3] or None for 'none', and
-    for 'estimated' the essential matrices' unit directions of t_mi float64 [S, 3], zero where
-    none was estimated, else None). Frame i is resize(rectify_image(source_i, K_src, R_mi));
+    for 'estimated' the essential matrices' translations float64 [S, 4], per frame the unit
+    direction of t_mi and its length (rectify.RotationEstimate.length), zero where none was
+    estimated, else None). Frame i is resize(rectify_image(source_i, K_src, R_mi));
     the middle one is resized[m].
   """
   if settings['rectify'] == 'none':
@@ -208,12 +210,13 @@ def snippet_frames(snippet: Tuple[int, ...], resized: Dict[int, np.ndarray],
     for i in snippet:
       if i == middle:
         estimated.append(np.eye(3))
-        directions.append(np.zeros(3))
+        directions.append(np.zeros(4))
         continue
       estimate = estimator.estimate(i, sources[i], middle, sources[middle])
       counts[estimate.method] = counts.get(estimate.method, 0) + 1
       estimated.append(estimate.rotation)
-      directions.append(np.zeros(3) if estimate.translation is None else estimate.translation)
+      directions.append(np.zeros(4) if estimate.translation is None else
+                        np.r_[estimate.translation, estimate.length])
     rotations = np.stack(estimated)
     translations = np.stack(directions)
   frames = [resized[i] if i == middle else data_format.resize_image(
@@ -312,7 +315,7 @@ def _write_strip(frame_indices: Tuple[int, ...], frame_id: str, resized: Dict[in
     data_format.write_rotations(settings['data_dir'], settings['folder'], frame_id, rotations)
     if translations is not None:
       data_format.write_translations(settings['data_dir'], settings['folder'], frame_id,
-                                     translations)
+                                     translations[:, :3], translations[:, 3])
     if gt_rotation is not None:
       counts['groundtruth'] = counts.get('groundtruth', 0) + len(frame_indices) - 1
 

@@ -218,12 +218,36 @@ class RotationEstimate:
     inliers: inliers of the chosen model (of the better model for a fall-back).
     translation: 'essential' only: the unit direction of t_mi (recoverPose's), float64 [3];
       None otherwise (a pure rotation or a fall-back determines none).
+    length: 'essential' only: |t_mi| in units of frame m's mean inverse depth, the scale of
+      LossConfig.disp_normalization='mean' (a map divided by its mean disparity has depths
+      whose harmonic mean is 1): the mean over the inliers of |t_mi| / Z_m, Z_m the depth in
+      frame m of the inlier triangulated with a unit baseline (points behind m count 0). The
+      mean runs over the matched features, not every pixel; None where translation is None.
   """
   rotation: np.ndarray
   method: str
   matches: int
   inliers: int
   translation: Optional[np.ndarray] = None
+  length: Optional[float] = None
+
+
+def normalised_length(rotation: np.ndarray, translation: np.ndarray,
+                      points_i: np.ndarray) -> float:
+  """|t_mi| in units of frame m's mean inverse depth, from points triangulated in frame i.
+
+  Args:
+    rotation: R_mi, float [3, 3].
+    translation: t_mi, float [3], the unit baseline of the triangulation.
+    points_i: float [N, 3], the points in frame i (X_m = R_mi X_i + t_mi), N >= 1.
+
+  Returns:
+    mean over the points of max(|t_mi| / Z_m, 0).
+  """
+  points_m = np.asarray(points_i, np.float64) @ np.asarray(rotation, np.float64).T + translation
+  with np.errstate(divide='ignore', invalid='ignore'):
+    inverse = np.linalg.norm(translation) / points_m[:, 2]
+  return float(np.mean(np.where(np.isfinite(inverse), np.maximum(inverse, 0.0), 0.0)))
 
 
 def estimate_rotation(source: Features, target: Features,
@@ -255,6 +279,7 @@ def estimate_rotation(source: Features, target: Features,
     return RotationEstimate(np.eye(3), 'fallback', matches, 0)
   cv2.setRNGSeed(0)
   e_inliers, e_good, r_e, t_e = 0, 0, np.eye(3), None
+  e_mask = e_points = None
   try:
     essential, mask = cv2.findEssentialMat(pts_i, pts_m, k, method=cv2.RANSAC, prob=0.999,
                                            threshold=ESSENTIAL_THRESHOLD_PX)
@@ -264,14 +289,15 @@ def estimate_rotation(source: Features, target: Features,
       # recoverPose's default distance threshold (50 baselines) counts a point farther away
       # as failing the cheirality test; frames a fraction of a second apart move a centimetre
       # or two in front of a scene metres deep, so nearly all points lie beyond it.
-      e_good, r_e, t_e, _, _ = cv2.recoverPose(essential, pts_i, pts_m, k,
-                                             distanceThresh=_FAR_POINTS,
-                                             mask=mask.copy())
+      e_good, r_e, t_e, e_mask, e_points = cv2.recoverPose(essential, pts_i, pts_m, k,
+                                                           distanceThresh=_FAR_POINTS,
+                                                           mask=mask.copy())
       e_good = int(e_good)
   except cv2.error:
     # The 5-point solver's polynomial degenerates on (near) parallax-free matches (OpenCV
     # asserts in solvePoly): no essential matrix; the pure-rotation model below still applies.
     e_inliers, e_good, r_e, t_e = 0, 0, np.eye(3), None
+    e_mask = e_points = None
   focal = 0.5 * (k[0, 0] + k[1, 1])
   r_rot, rot_mask = _pure_rotation_ransac(_bearings(pts_i, k), _bearings(pts_m, k),
                                           ROTATION_THRESHOLD_PX / focal)
@@ -280,8 +306,15 @@ def estimate_rotation(source: Features, target: Features,
     return RotationEstimate(r_rot, 'rotation', matches, rot_inliers)
   if e_good >= MIN_INLIERS:
     t_e = np.asarray(t_e, dtype=np.float64).ravel()
-    return RotationEstimate(np.asarray(r_e, dtype=np.float64), 'essential', matches, e_good,
-                            t_e / np.linalg.norm(t_e))
+    t_e = t_e / np.linalg.norm(t_e)
+    r_e = np.asarray(r_e, dtype=np.float64)
+    # recoverPose's points: homogeneous [4, N] in frame i, those passing cheirality in its mask.
+    good = np.asarray(e_mask).ravel() > 0
+    homogeneous = np.asarray(e_points, dtype=np.float64)[:, good]
+    with np.errstate(divide='ignore', invalid='ignore'):  # w = 0: a point at infinity, 0
+      points_i = (homogeneous[:3] / homogeneous[3:]).T
+    return RotationEstimate(r_e, 'essential', matches, e_good, t_e,
+                            normalised_length(r_e, t_e, points_i))
   return RotationEstimate(np.eye(3), 'fallback', matches, max(e_good, rot_inliers))
 
 

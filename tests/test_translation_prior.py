@@ -43,6 +43,20 @@ def test_the_essential_matrix_gives_the_direction_of_t_mi():
   assert estimate.translation.shape == (3,)
   assert abs(np.linalg.norm(estimate.translation) - 1.0) < 1e-9
   assert estimate.translation @ t_mi / np.linalg.norm(t_mi) > 0.999
+  # The length, in units of frame m's mean inverse depth over the points: |t| mean(1 / Z_m).
+  want = np.linalg.norm(t_mi) * np.mean(1.0 / points_m[:, 2])
+  assert estimate.length == pytest.approx(want, rel=1e-2)
+
+
+def test_the_normalised_length_by_hand():
+  # R = I, t = (1, 0, 0): Z_m = Z_i; points at 2 and 4 give mean(1/2, 1/4); one behind m is 0.
+  points = np.array([[0.0, 0.0, 2.0], [1.0, -1.0, 4.0], [0.0, 0.0, -3.0]])
+  value = rectify.normalised_length(np.eye(3), np.array([1.0, 0.0, 0.0]), points)
+  assert value == pytest.approx((0.5 + 0.25 + 0.0) / 3)
+  # A rotation about y by 90 degrees turns x_i into -z_m: Z_m = -X_i + t_z.
+  r = cv2.Rodrigues(np.array([0.0, np.pi / 2, 0.0]))[0]
+  value = rectify.normalised_length(r, np.array([0.0, 0.0, 1.0]), np.array([[-3.0, 0.0, 5.0]]))
+  assert value == pytest.approx(1.0 / 4.0)
 
 
 def test_a_pure_rotation_gives_no_direction():
@@ -79,6 +93,13 @@ def test_directions_are_those_of_the_rectified_ground_truth_motion(seq_length):
       np.testing.assert_allclose(prior[k], truth[k] / np.linalg.norm(truth[k]), atol=1e-6)
     else:
       np.testing.assert_array_equal(prior[k], 0.0)
+  # The lengths map the same way: |t_mi| of frame i onto the vector that joins i and m.
+  lengths = reader.translation_prior_lengths(
+      np.array([np.linalg.norm(r_wm.T @ (pose[:3] - c_m)) for pose, _ in poses]))
+  assert lengths.shape == (seq_length - 1,)
+  for k in range(seq_length - 1):
+    want = np.linalg.norm(truth[k]) if k in (m - 1, m) else 0.0
+    assert lengths[k] == pytest.approx(want, abs=1e-6)
 
 
 def test_translation_files_round_trip_and_refuse_bad_rows(tmp_path):
@@ -94,6 +115,21 @@ def test_translation_files_round_trip_and_refuse_bad_rows(tmp_path):
     data_format.read_translations(str(bad), 3)
   with pytest.raises(data_format.FormatError, match='--rectify=estimated'):
     data_format.read_translations(str(tmp_path / 'missing_trans.txt'), 3)
+  # Directions only (as written before lengths): no lengths to read, and the fix named.
+  with pytest.raises(data_format.FormatError, match='no translation lengths.*--rectify=estimated'):
+    data_format.read_translation_lengths(path, 3)
+  # With lengths: one more column, both read back.
+  lengths = np.array([0.03, 0.0, 0.125])
+  path = data_format.write_translations(str(tmp_path), '', 'c', rows, lengths)
+  assert len(open(path).readline().split(',')) == 4
+  np.testing.assert_allclose(data_format.read_translations(path, 3), rows, atol=1e-9)
+  np.testing.assert_allclose(data_format.read_translation_lengths(path, 3), lengths, atol=1e-9)
+  negative = tmp_path / 'd_trans.txt'
+  negative.write_text('1,0,0,-0.5\n0,0,0,0\n0,0,1,0.2\n')
+  with pytest.raises(data_format.FormatError, match='negative translation length'):
+    data_format.read_translation_lengths(str(negative), 3)
+  with pytest.raises(data_format.FormatError, match='expected 3 lengths'):
+    data_format.write_translations(str(tmp_path), '', 'e', rows, lengths[:2])
 
 
 def test_the_loss_by_hand():
@@ -124,14 +160,15 @@ def test_the_loss_by_hand():
   assert float(loss) == 1.0 and np.all(np.isfinite(tape.gradient(loss, zero).numpy()))
 
 
-def _data_dir(tmp_path, directions):
+def _data_dir(tmp_path, directions, lengths=None):
   rng = np.random.default_rng(0)
   entries = []
   for n, rows in enumerate(directions):
     strip = rng.integers(0, 256, (16, 96, 3), dtype=np.uint8)
     data_format.write_snippet(str(tmp_path), 'seq', f'{n}.0', strip,
                               data_format.intrinsics_matrix(20, 20, 16, 8))
-    data_format.write_translations(str(tmp_path), 'seq', f'{n}.0', np.array(rows))
+    data_format.write_translations(str(tmp_path), 'seq', f'{n}.0', np.array(rows),
+                                   None if lengths is None else np.array(lengths[n]))
     entries.append(('seq', f'{n}.0'))
   data_format.write_split_list(str(tmp_path / 'train.txt'), entries)
   return config_lib.DataConfig(data_dir=str(tmp_path), img_height=16, img_width=32, batch_size=2)
@@ -152,6 +189,28 @@ def test_the_reader_yields_the_directions_mirrored_with_the_strip(tmp_path, flip
   np.testing.assert_allclose(batch['translation_prior'].numpy(), want, atol=1e-6)
   plain = next(iter(reader.make_dataset(config, training=False)))
   assert 'translation_prior' not in plain
+
+
+@pytest.mark.parametrize('flip', [False, True])
+def test_the_reader_yields_the_lengths_unchanged_by_a_mirror(tmp_path, flip):
+  rows = [[[0.6, 0.8, 0], [0, 0, 0], [0, 0, 1]], [[0, 0, 0], [0, 0, 0], [-1, 0, 0]]]
+  config = config_lib.replace(_data_dir(tmp_path, rows, [[0.02, 0, 0.05], [0, 0, 0.01]]),
+                              flip_images=flip)
+  batch = next(iter(reader.make_dataset(config, training=False, translation_priors=True,
+                                        translation_lengths=True)))
+  # Vector 0 joins frames 0 and 1 (|t_m0|), vector 1 frames 1 and 2 (|t_m2|).
+  np.testing.assert_allclose(batch['translation_length'].numpy(), [[0.02, 0.05], [0.0, 0.01]],
+                             atol=1e-7)
+  assert 'translation_length' not in next(iter(reader.make_dataset(
+      config, training=False, translation_priors=True)))
+
+
+def test_directions_without_lengths_name_the_file_and_the_fix(tmp_path):
+  config = _data_dir(tmp_path, [[[0, 0, 1], [0, 0, 0], [0, 0, 1]]] * 2)
+  with pytest.raises(reader.DataError, match=r'0\.0_trans\.txt: directions only.*'
+                     r'--rectify=estimated.*--translation_length=estimated'):
+    reader.make_dataset(config, training=False, translation_priors=True,
+                        translation_lengths=True)
 
 
 def test_a_missing_directions_file_names_it_and_the_fix(tmp_path):
@@ -239,3 +298,49 @@ def test_the_losses_warp_with_the_estimated_direction():
   assert not config_lib.LossConfig().uses_translation_directions()
   with pytest.raises(config_lib.ConfigError, match='translation_direction'):
     config_lib.LossConfig(translation_direction='mocap')
+
+
+def test_estimated_translations_by_hand():
+  ego = np.array([[[3.0, 0.0, 4.0, 0.1, 0.2, 0.3], [1.0, 2.0, 2.0, -0.1, 0.0, 0.5],
+                   [0.5, 0.5, 0.5, 0.0, 0.0, 0.1]]], np.float32)
+  d = np.array([[[0.0, 1.0, 0.0], [0.6, 0.0, 0.8], [0.0, 0.0, 0.0]]], np.float32)
+  lengths = np.array([[0.25, 0.0, 0.7]], np.float32)
+  out = translation_prior.with_estimated_translations(tf.constant(ego), tf.constant(d),
+                                                      tf.constant(lengths)).numpy()
+  np.testing.assert_allclose(out[0, 0], [0.0, 0.25, 0.0, 0.1, 0.2, 0.3], atol=1e-7)  # l d
+  np.testing.assert_allclose(out[0, 1], [1.8, 0.0, 2.4, -0.1, 0.0, 0.5], atol=1e-6)  # |t| d
+  np.testing.assert_allclose(out[0, 2], ego[0, 2], atol=1e-7)  # no direction: the network's
+  # Where both are known the translation gets no gradient; the rotation keeps its own.
+  t = tf.Variable(ego)
+  with tf.GradientTape() as tape:
+    y = tf.reduce_sum(translation_prior.with_estimated_translations(
+        t, tf.constant(d), tf.constant(lengths))[0, 0])
+  grad = tape.gradient(y, t).numpy()[0, 0]
+  np.testing.assert_array_equal(grad[:3], 0.0)
+  np.testing.assert_array_equal(grad[3:], 1.0)
+
+
+def test_the_losses_warp_with_the_estimated_translation():
+  directions = np.zeros((2, 2, 3), np.float32)
+  directions[0, 0] = [0, 0, 1]
+  directions[1, 1] = [0.6, 0.8, 0]
+  lengths = np.array([[0.05, 0.0], [0.0, 0.02]], np.float32)
+  batch = dict(_batch(directions, 3), translation_length=tf.constant(lengths))
+  mats = batch['intrinsics']
+  loss = config_lib.LossConfig(translation_direction='estimated', translation_length='estimated')
+  assert loss.uses_translation_lengths() and not config_lib.LossConfig().uses_translation_lengths()
+  tf.keras.utils.set_random_seed(4)
+  model = model_lib.Vid2DepthModel(config_lib.ExperimentConfig(
+      data=config_lib.DataConfig(img_height=16, img_width=32, batch_size=2), loss=loss))
+  losses, outputs = model.compute_losses(batch, training=False)
+  ego = outputs.egomotion.numpy().copy()
+  ego[0, 0, :3] = 0.05 * directions[0, 0]  # numpy: l d where both are known
+  ego[1, 1, :3] = 0.02 * directions[1, 1]
+  want = total_loss.compute_losses(batch['image_stack'], outputs.disparities, tf.constant(ego),
+                                   mats, invert_intrinsics(mats), loss)
+  assert float(losses.total) == pytest.approx(float(want.total), rel=1e-5)
+  with pytest.raises(config_lib.ConfigError, match='needs translation_direction=estimated'):
+    config_lib.LossConfig(translation_length='estimated')
+  with pytest.raises(config_lib.ConfigError, match='translation_length'):
+    config_lib.LossConfig(translation_direction='estimated', translation_length='mocap')
+

@@ -19,6 +19,7 @@ from vid2depth_indoor import config as config_lib
 _CHOICES = {
     'loss_mode': config_lib.LOSS_MODES,
     'translation_direction': config_lib.TRANSLATION_DIRECTIONS,
+    'translation_length': config_lib.TRANSLATION_LENGTHS,
     'precision': config_lib.PRECISIONS,
     'batch_norm': config_lib.BATCH_NORM_MODES,
     'ssim_mask_pool': ('avg', 'min'),

@@ -22,6 +22,7 @@ NUM_SCALES = 4
 """Disparity scales of the depth network (vid2depth's NUM_SCALES)."""
 
 TRANSLATION_DIRECTIONS = ('network', 'estimated')
+TRANSLATION_LENGTHS = ('network', 'estimated')
 LOSS_MODES = ('paper', 'vid2depth')
 SMOOTH_NORMALIZATIONS = ('none', 'mean')
 WARP_PADDINGS = ('zeros', 'border')
@@ -396,6 +397,16 @@ class LossConfig:
       the rotation, and pairs without a direction keep its translation). Needs the same data as
       translation_prior_weight; a deviation. The exported egomotion signature stays the
       network's own.
+    translation_length: with translation_direction='estimated', the length of those
+      translations: 'network' (the pose network's) or 'estimated' (gen_data's, from the same
+      essential matrix: the inliers triangulated with a unit baseline give |t| in units of the
+      target frame's mean inverse depth, the scale disp_normalization='mean' gives the depth;
+      the last column of `_trans.txt`). With both estimated, the warp's translation comes from
+      the images wherever the essential matrix gave one and the pose network sets only the
+      rotation there, so its translation output learns nothing from those pairs (add
+      translation_prior_weight to train its direction). Pairs without an estimate keep the
+      network's translation. A deviation, made for video whose camera goes back and forth
+      (docs/results.md, TUM fr1/xyz).
   """
   loss_mode: str = 'paper'
   reconstr_weight: float = 0.85
@@ -414,14 +425,23 @@ class LossConfig:
   disp_normalization: str = 'none'
   translation_prior_weight: float = 0.0
   translation_direction: str = 'network'
+  translation_length: str = 'network'
 
   def uses_translation_directions(self) -> bool:
     """Whether training reads gen_data's `_trans.txt` directions."""
     return self.translation_prior_weight > 0 or self.translation_direction == 'estimated'
 
+  def uses_translation_lengths(self) -> bool:
+    """Whether training reads `_trans.txt`'s lengths too."""
+    return self.translation_length == 'estimated'
+
   def __post_init__(self):
     _check_choice('loss_mode', self.loss_mode, LOSS_MODES)
     _check_choice('translation_direction', self.translation_direction, TRANSLATION_DIRECTIONS)
+    _check_choice('translation_length', self.translation_length, TRANSLATION_LENGTHS)
+    _check(self.translation_length == 'network' or self.translation_direction == 'estimated',
+           f'translation_length={self.translation_length} needs translation_direction=estimated '
+           '(the length is that of the estimated direction); add --translation_direction=estimated')
     _check_choice('warp_padding', self.warp_padding, WARP_PADDINGS)
     _check_choice('disp_normalization', self.disp_normalization, DISP_NORMALIZATIONS)
     _check_choice('ssim_mask_pool', self.ssim_mask_pool, ('avg', 'min'))

@@ -92,8 +92,12 @@ class Vid2DepthModel(keras.Model):
     outputs = self(batch['image_stack'], training=training)
     egomotion = outputs.egomotion
     if self.experiment.loss.translation_direction == 'estimated' and 'translation_prior' in batch:
-      egomotion = translation_prior.with_estimated_directions(egomotion,
-                                                              batch['translation_prior'])
+      if self.experiment.loss.translation_length == 'estimated' and 'translation_length' in batch:
+        egomotion = translation_prior.with_estimated_translations(
+            egomotion, batch['translation_prior'], batch['translation_length'])
+      else:
+        egomotion = translation_prior.with_estimated_directions(egomotion,
+                                                                batch['translation_prior'])
     losses = total_loss.compute_losses(
         batch['image_stack'], outputs.disparities, egomotion, batch['intrinsics'],
         batch['intrinsics_inv'], self.experiment.loss,

@@ -514,7 +514,8 @@ def _train_in_locked_dir(experiment: config_lib.ExperimentConfig, log: LogFn,
 
   def training_dataset(config: config_lib.DataConfig) -> tf.data.Dataset:
     return reader.make_dataset(config, num_scales=config_lib.NUM_SCALES, training=True, log=log,
-                               translation_priors=experiment.loss.uses_translation_directions())
+                               translation_priors=experiment.loss.uses_translation_directions(),
+                               translation_lengths=experiment.loss.uses_translation_lengths())
 
   try:
     if distribute.is_distributed(strategy):

@@ -71,6 +71,17 @@ def test_the_essential_matrix_directions_follow_the_synthetic_camera(rectified_s
   assert 0 <= motion.resultant_length(truth) <= 1
   table = motion.summary_lines([report])
   assert table[2].startswith(f'| {report.folder} | 13 |')
+  # The triangulated lengths against |t| x mean(1 / depth) of the rendered middle frame.
+  ratio = np.array(report.length_ratio)
+  print('length ratios', np.round(np.percentile(ratio, [0, 25, 50, 75, 100]), 3))
+  assert len(ratio) == 26 and 0.85 < np.median(ratio) < 1.15
+  assert f'{np.median(ratio):.2f} (' in table[2]
+
+
+def test_mean_inverse_depth_by_hand():
+  depth = np.array([[2.0, 4.0], [0.0, np.inf]])  # 0 (no reading) and inf are left out
+  assert motion.mean_inverse_depth(depth) == pytest.approx((0.5 + 0.25) / 2)
+  assert np.isnan(motion.mean_inverse_depth(np.zeros((2, 2))))
 
 
 def test_the_program_prints_the_table_and_refuses_a_folder_without_a_record(

@@ -199,6 +199,7 @@ def test_estimated_rectification_in_gen_data(tmp_path):
   # Pure rotations (the pure-rotation model) determine no translation: zero rows.
   trans = str(base) + data_format.TRANS_SUFFIX
   np.testing.assert_array_equal(data_format.read_translations(trans, 3), np.zeros((3, 3)))
+  np.testing.assert_array_equal(data_format.read_translation_lengths(trans, 3), np.zeros(3))
   assert f'{seq.name}/{base.name}{data_format.TRANS_SUFFIX}' in (
       tmp_path / 'est' / 'gen_data.files').read_text()
 

@@ -239,7 +239,9 @@ def image_size(path: str) -> Tuple[int, int]:
 # --rectify, `<frame_id>_rot.txt` holds, per frame of the strip, the rotation R_mi removed from it
 # (gen_data/rectify.py: X_m = R_mi X_i + t, the middle frame m's own is the identity); with
 # --rectify=estimated, `<frame_id>_trans.txt` holds per frame the unit direction of t_mi that the
-# essential matrix gave (0,0,0 where none did: the middle frame, a pure-rotation or fall-back pair).
+# essential matrix gave and its length in units of frame m's mean inverse depth, from the
+# triangulated inliers (0,0,0,0 where none did: the middle frame, a pure-rotation or fall-back
+# pair; files from before the lengths have the three direction columns only).
 
 TRAIN_LIST_NAME = 'train.txt'
 VAL_LIST_NAME = 'val.txt'
@@ -395,36 +397,44 @@ def translations_path(data_dir: str, folder: str, frame_id: str) -> str:
   return os.path.join(data_dir, folder, frame_id + TRANS_SUFFIX)
 
 
-def write_translations(data_dir: str, folder: str, frame_id: str,
-                       translations: np.ndarray) -> str:
-  """Writes `<frame_id>_trans.txt`: one line per strip frame, the unit direction of t_mi.
+def write_translations(data_dir: str, folder: str, frame_id: str, translations: np.ndarray,
+                       lengths: Optional[np.ndarray] = None) -> str:
+  """Writes `<frame_id>_trans.txt`: one line per strip frame, the unit direction of t_mi
+  (and its length).
 
   Args:
     data_dir: output root.
     folder: sub-folder (the sequence name).
     frame_id: the snippet's file name stem.
-    translations: float [S, 3] in strip order (X_m = R_mi X_i + t_mi); zeros where unknown.
+    translations: float [S, 3] unit directions in strip order (X_m = R_mi X_i + t_mi); zeros
+      where unknown.
+    lengths: optional float [S], |t_mi| in units of frame m's mean inverse depth
+      (rectify.RotationEstimate.length); zero where unknown.
 
   Returns:
-    The path written. Lines are three comma-separated numbers (%.9f).
+    The path written. Lines are three comma-separated numbers (%.9f), four with lengths.
   """
   t = np.asarray(translations, dtype=np.float64)
   if t.ndim != 2 or t.shape[1] != 3:
     raise FormatError(f'write_translations: expected [S, 3] translations, got {t.shape}')
+  if lengths is not None:
+    lengths = np.asarray(lengths, dtype=np.float64)
+    if lengths.shape != (t.shape[0],):
+      raise FormatError(f'write_translations: expected {t.shape[0]} lengths, got shape '
+                        f'{lengths.shape}')
+    t = np.concatenate([t, lengths[:, np.newaxis]], axis=1)
   path = translations_path(data_dir, folder, frame_id)
   with open(path, 'w') as f:
     f.write(''.join(','.join('%.9f' % v for v in row) + '\n' for row in t))
   return path
 
 
-def read_translations(path: str, seq_length: int) -> np.ndarray:
-  """Reads `<frame_id>_trans.txt` as float64 [seq_length, 3] (write_translations).
+_TRANSLATIONS_FIX = 'regenerate the data with gen_data --rectify=estimated'
 
-  Raises:
-    FormatError: missing file, or not seq_length lines of three finite numbers, each row a unit
-      vector or zero.
-  """
-  fix = 'regenerate the data with gen_data --rectify=estimated'
+
+def _read_translation_rows(path: str, seq_length: int) -> np.ndarray:
+  """`_trans.txt` as float64 [seq_length, 3 or 4], checked (read_translations)."""
+  fix = _TRANSLATIONS_FIX
   try:
     with open(path) as f:
       lines = [ln for ln in f.read().splitlines() if ln.strip()]
@@ -434,14 +444,41 @@ def read_translations(path: str, seq_length: int) -> np.ndarray:
     t = np.array([[float(v) for v in ln.split(',')] for ln in lines], dtype=np.float64)
   except ValueError:
     raise FormatError(f'{path}: not lines of three comma-separated numbers; {fix}') from None
-  if t.shape != (seq_length, 3) or not np.all(np.isfinite(t)):
-    raise FormatError(f'{path}: expected {seq_length} lines of three finite numbers (one per '
-                      f'strip frame), got shape {t.shape}; {fix}')
-  norms = np.linalg.norm(t, axis=1)
+  if (t.ndim != 2 or t.shape[0] != seq_length or t.shape[1] not in (3, 4)
+      or not np.all(np.isfinite(t))):
+    raise FormatError(f'{path}: expected {seq_length} lines of three (or four) finite numbers '
+                      f'(one per strip frame), got shape {t.shape}; {fix}')
+  norms = np.linalg.norm(t[:, :3], axis=1)
   if not np.all((norms < 1e-6) | (np.abs(norms - 1.0) < 1e-4)):
     raise FormatError(f'{path}: a row is neither a unit vector nor zero (norms '
                       f'{np.round(norms, 4).tolist()}); {fix}')
+  if t.shape[1] == 4 and np.any(t[:, 3] < 0):
+    raise FormatError(f'{path}: a negative translation length ({t[:, 3].tolist()}); {fix}')
   return t
+
+
+def read_translations(path: str, seq_length: int) -> np.ndarray:
+  """Reads the directions of `<frame_id>_trans.txt` as float64 [seq_length, 3].
+
+  Raises:
+    FormatError: missing file, or not seq_length lines of three (or four, with lengths) finite
+      numbers, each direction a unit vector or zero, lengths >= 0.
+  """
+  return _read_translation_rows(path, seq_length)[:, :3]
+
+
+def read_translation_lengths(path: str, seq_length: int) -> np.ndarray:
+  """Reads the lengths of `<frame_id>_trans.txt` as float64 [seq_length] (0 where unknown).
+
+  Raises:
+    FormatError: as read_translations, or a file of directions only (written before gen_data
+      estimated lengths).
+  """
+  t = _read_translation_rows(path, seq_length)
+  if t.shape[1] != 4:
+    raise FormatError(f'{path}: directions only, no translation lengths (written by an older '
+                      f'gen_data); {_TRANSLATIONS_FIX}')
+  return t[:, 3]
 
 
 # Lists name files, so they are encoded as the file names themselves are (os.fsencode: UTF-8

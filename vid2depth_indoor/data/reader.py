@@ -8,6 +8,9 @@ make_dataset yields dicts:
                     egomotion vector k (T_{k <- k+1}) the unit direction of its translation
                     that gen_data's essential matrices give for rectified strips (zero where
                     none is known; translation_prior_directions)
+  'translation_length': float32 [B, S-1] (also translation_lengths=True): the length of that
+                    translation in units of the target frame's mean inverse depth (zero where
+                    unknown; translation_prior_lengths)
 Training: the (strip, camera) pairs are reshuffled every epoch and repeated, decoded in
 parallel, mixed in a shuffle buffer, colour- then scale/crop-augmented (spec section 2), flipped
 if DataConfig.flip_images, batched with drop_remainder and computed ahead of the training step
@@ -67,21 +70,51 @@ def translation_prior_directions(directions: np.ndarray) -> np.ndarray:
   return out
 
 
-def load_translation_priors(config: DataConfig) -> np.ndarray:
-  """translation_prior_directions of every snippet in the list: float32 [N, S-1, 3].
+def translation_prior_lengths(lengths: np.ndarray) -> np.ndarray:
+  """Per egomotion vector, its translation length, from `_trans.txt`'s lengths.
+
+  As translation_prior_directions: vector k = m - 1 has |t_m,m-1|, vector k = m has
+  |t_m,m+1| (a length is the same either way round); the others 0 (unknown).
+
+  Args:
+    lengths: float [S] (0 where unknown; the middle's 0).
+
+  Returns:
+    float32 [S-1].
+  """
+  lengths = np.asarray(lengths, dtype=np.float64)
+  seq = lengths.shape[0]
+  middle = seq // 2
+  out = np.zeros(seq - 1, np.float32)
+  out[middle - 1] = lengths[middle - 1]
+  if middle + 1 < seq:
+    out[middle] = lengths[middle + 1]
+  return out
+
+
+def load_translation_priors(config: DataConfig, lengths: bool = False):
+  """translation_prior_directions of every snippet in the list: float32 [N, S-1, 3]; with
+  lengths, also translation_prior_lengths: (directions, float32 [N, S-1]).
 
   Raises:
-    DataError: a `_trans.txt` missing or malformed (naming it and the fix).
+    DataError: a `_trans.txt` missing or malformed, or without lengths when they are asked
+      for (naming it and the fix).
   """
-  priors = []
+  priors, sizes = [], []
   for folder, frame_id in read_entries(config):
     path = data_format.translations_path(config.data_dir, folder, frame_id)
     try:
       directions = data_format.read_translations(path, config.seq_length)
+      if lengths:
+        sizes.append(translation_prior_lengths(
+            data_format.read_translation_lengths(path, config.seq_length)))
     except data_format.FormatError as e:
-      raise DataError(f'{e} (--translation_prior_weight reads it)') from None
+      reader_flags = ('--translation_length=estimated' if lengths else
+                      '--translation_prior_weight or --translation_direction=estimated')
+      raise DataError(f'{e} ({reader_flags} reads it)') from None
     priors.append(translation_prior_directions(directions))
-  return np.stack(priors).astype(np.float32)
+  directions = np.stack(priors).astype(np.float32)
+  return (directions, np.stack(sizes).astype(np.float32)) if lengths else directions
 
 
 def load_examples(config: DataConfig, log: Optional[Callable[[str], None]] = None
@@ -197,7 +230,8 @@ def _check_strips_decode(paths: Sequence[str], config: DataConfig,
 def make_dataset(config: DataConfig, num_scales: int = NUM_SCALES,
                  training: bool = True,
                  log: Optional[Callable[[str], None]] = None,
-                 translation_priors: bool = False) -> tf.data.Dataset:
+                 translation_priors: bool = False,
+                 translation_lengths: bool = False) -> tf.data.Dataset:
   """The tf.data pipeline over `<data_dir>/train.txt`.
 
   Args:
@@ -207,11 +241,13 @@ def make_dataset(config: DataConfig, num_scales: int = NUM_SCALES,
     log: where the decode check's progress lines go (None: silent).
     translation_priors: also yield 'translation_prior' (load_translation_priors; mirrored with
       the strip under flip_images, as the egomotion is: data_format.flip_egomotion).
+    translation_lengths: with translation_priors, also yield 'translation_length'
+      (translation_prior_lengths; a mirror keeps them).
 
   Returns:
     A dataset of {'image_stack': float32 [B, H, W, 3S], 'intrinsics': float32
     [B, num_scales, 3, 3], 'intrinsics_inv': float32 [B, num_scales, 3, 3]} (and
-    'translation_prior' float32 [B, S-1, 3]).
+    'translation_prior' float32 [B, S-1, 3], 'translation_length' float32 [B, S-1]).
 
   Raises:
     DataError: see load_examples; also fewer snippets than one training batch.
@@ -227,10 +263,13 @@ def make_dataset(config: DataConfig, num_scales: int = NUM_SCALES,
   # The directions travel with their strip only when asked for (nothing extra otherwise).
   extra = ()
   if translation_priors:
-    priors = load_translation_priors(config)
+    priors = load_translation_priors(config, lengths=translation_lengths)
+    sizes = ()
+    if translation_lengths:
+      priors, sizes = priors[0], (tf.constant(priors[1]),)
     if config.flip_images:
       priors[..., 0] *= -1.0  # A mirrored strip moves mirrored: (tx, ty, tz) -> (-tx, ty, tz).
-    extra = (tf.constant(priors),)
+    extra = (tf.constant(priors),) + sizes
   ds = tf.data.Dataset.from_tensor_slices((tf.constant(paths), tf.constant(cams)) + extra)
   if training:
     # Reshuffle the file pairs every epoch (the original's seeded filename queues), forever.
@@ -267,6 +306,8 @@ def make_dataset(config: DataConfig, num_scales: int = NUM_SCALES,
     batch = {'image_stack': stack, 'intrinsics': mats, 'intrinsics_inv': invert_intrinsics(mats)}
     if prior:
       batch['translation_prior'] = prior[0]
+    if len(prior) > 1:
+      batch['translation_length'] = prior[1]
     return batch
 
   # No .prefetch() after it: the parallel map already computes its batches ahead of the training

@@ -8,7 +8,9 @@ the rotation gen_data removed, `_rot.txt`). Against it:
   - the resultant length of the true unit directions: 1 if the camera always moves the same way,
     0 if it goes back and forth; a pose network that learns only the mean motion is right by
     about this much;
-  - the cosine of gen_data's essential-matrix directions (`_trans.txt`, --rectify=estimated);
+  - the cosine of gen_data's essential-matrix directions (`_trans.txt`, --rectify=estimated),
+    and the ratio of its triangulated lengths to the true ones (|t| in units of the middle
+    frame's mean inverse depth, from the ground-truth depth map);
   - the cosine of a SavedModel's `egomotion` signature on the strips.
 """
 
@@ -51,9 +53,9 @@ def strip_stamp(frame_id: str) -> str:
   return parse_strip_id(frame_id)[0]
 
 
-def true_directions(poses: Sequence[Sequence[float]],
-                    rotations: Optional[np.ndarray]) -> np.ndarray:
-  """Unit translation directions of a strip's egomotion vectors, float64 [S-1, 3].
+def true_translations(poses: Sequence[Sequence[float]],
+                      rotations: Optional[np.ndarray]) -> np.ndarray:
+  """Translations (metres) of a strip's egomotion vectors, float64 [S-1, 3].
 
   Args:
     poses: S TUM poses (tx, ty, tz, qx, qy, qz, qw), camera to world, in strip order.
@@ -66,8 +68,22 @@ def true_directions(poses: Sequence[Sequence[float]],
       r_wi = egomotion.pose_to_matrix(pose)[:3, :3]
       turned.append(np.r_[pose[:3], egomotion.matrix_to_quaternion(r_wi @ np.asarray(r_mi).T)])
     poses = np.array(turned)
-  t = egomotion.snippet_egomotion_from_poses(poses)[:, :3]
+  return egomotion.snippet_egomotion_from_poses(poses)[:, :3]
+
+
+def true_directions(poses: Sequence[Sequence[float]],
+                    rotations: Optional[np.ndarray]) -> np.ndarray:
+  """Unit translation directions of a strip's egomotion vectors, float64 [S-1, 3]
+  (true_translations, normalised)."""
+  t = true_translations(poses, rotations)
   return t / np.maximum(np.linalg.norm(t, axis=1, keepdims=True), 1e-12)
+
+
+def mean_inverse_depth(depth: np.ndarray) -> float:
+  """Mean of 1 / depth over the valid (> 0, finite) pixels of a depth map; NaN if none."""
+  depth = np.asarray(depth, dtype=np.float64)
+  valid = np.isfinite(depth) & (depth > 0)
+  return float(np.mean(1.0 / depth[valid])) if valid.any() else float('nan')
 
 
 def resultant_length(units: np.ndarray) -> float:
@@ -84,12 +100,29 @@ class FolderMotion:
   truth: List[np.ndarray] = dataclasses.field(default_factory=list)
   estimated_cos: List[float] = dataclasses.field(default_factory=list)
   model_cos: List[float] = dataclasses.field(default_factory=list)
+  length_ratio: List[float] = dataclasses.field(default_factory=list)
   strides: List[int] = dataclasses.field(default_factory=list)
   model: List[np.ndarray] = dataclasses.field(default_factory=list)
 
 
 def _cos(a: np.ndarray, unit: np.ndarray) -> float:
   return float(a @ unit / max(float(np.linalg.norm(a)), 1e-12))
+
+
+def _length_ratios(trans_path: str, seq_length: int, translations: np.ndarray,
+                   depth_file: Optional[str], depth_scale: float) -> List[float]:
+  """Estimated / true normalised length per egomotion vector where both are known ([] for a
+  `_trans.txt` without lengths or a middle frame without depth)."""
+  if not depth_file:
+    return []
+  try:
+    lengths = reader.translation_prior_lengths(
+        data_format.read_translation_lengths(trans_path, seq_length))
+    scale = mean_inverse_depth(data_format.read_depth_png(depth_file, depth_scale))
+  except (data_format.FormatError, OSError, ValueError):
+    return []
+  true = np.linalg.norm(translations, axis=1) * scale
+  return [float(e / t) for e, t in zip(lengths, true) if e > 0 and t > 0]
 
 
 def motion_report(data_dir: str, model_dir: str = '', max_strips: int = 0,
@@ -121,6 +154,7 @@ def motion_report(data_dir: str, model_dir: str = '', max_strips: int = 0,
   dataset_dirs = [d.strip() for d in str(config['dataset_dir']).split(',') if d.strip()]
   seq_length, sample_every = int(config['seq_length']), int(config['sample_every'])
   rectified = config.get('rectify', 'none') != 'none'
+  depth_scale = float(config.get('depth_scale', 5000.0))
   signature = egomotion_fn
   if model_dir:
     import tensorflow as tf  # pylint: disable=import-outside-toplevel
@@ -158,7 +192,9 @@ def motion_report(data_dir: str, model_dir: str = '', max_strips: int = 0,
         continue
       base = os.path.join(data_dir, folder, frame_id)
       rotations = data_format.read_rotations(base + data_format.ROT_SUFFIX) if rectified else None
-      truth = true_directions([frames[i].pose for i in indices], rotations)
+      translations = true_translations([frames[i].pose for i in indices], rotations)
+      truth = translations / np.maximum(np.linalg.norm(translations, axis=1, keepdims=True),
+                                        1e-12)
       report.strips += 1
       report.truth.append(truth)
       report.strides.append(parse_strip_id(frame_id)[1])
@@ -168,6 +204,8 @@ def motion_report(data_dir: str, model_dir: str = '', max_strips: int = 0,
             data_format.read_translations(trans, seq_length))
         report.estimated_cos += [_cos(p, u) for p, u in zip(prior, truth)
                                  if np.linalg.norm(p) > 0.5]
+        report.length_ratio += _length_ratios(trans, seq_length, translations,
+                                              frames[target].depth_file, depth_scale)
       if signature is not None:
         stack = np.concatenate(data_format.split_strip(
             data_format.read_image(base + data_format.STRIP_SUFFIX), seq_length), axis=-1)
@@ -186,15 +224,20 @@ def motion_report(data_dir: str, model_dir: str = '', max_strips: int = 0,
 def summary_lines(reports: Sequence[FolderMotion]) -> List[str]:
   """A markdown table, one row per sequence."""
   lines = ['| sequence | strips | resultant length of the true directions | essential matrix: '
-           'median cosine, share > 0.8, share reversed | model: mean cosine |',
-           '| --- | --- | --- | --- | --- |']
+           'median cosine, share > 0.8, share reversed | essential matrix: length / true, '
+           'median (quartiles) | model: mean cosine |',
+           '| --- | --- | --- | --- | --- | --- |']
   for r in reports:
     est = np.array(r.estimated_cos)
     est_text = (f'{np.median(est):.3f}, {np.mean(est > 0.8):.2f}, {np.mean(est < 0):.2f} '
                 f'({len(est)} vectors)' if len(est) else '-')
+    ratio = np.array(r.length_ratio)
+    ratio_text = (f'{np.median(ratio):.2f} ({np.percentile(ratio, 25):.2f}-'
+                  f'{np.percentile(ratio, 75):.2f}; {len(ratio)} vectors)' if len(ratio) else '-')
     model = f'{np.mean(r.model_cos):.3f}' if r.model_cos else '-'
     truth = resultant_length(np.concatenate(r.truth)) if r.truth else float('nan')
-    lines.append(f'| {r.folder} | {r.strips} | {truth:.2f} | {est_text} | {model} |')
+    lines.append(f'| {r.folder} | {r.strips} | {truth:.2f} | {est_text} | {ratio_text} | '
+                 f'{model} |')
   return lines
 
 

@@ -1,5 +1,5 @@
-"""The translation directions from the images (LossConfig.translation_prior_weight and
-translation_direction; deviations).
+"""The translations from the images (LossConfig.translation_prior_weight,
+translation_direction and translation_length; deviations).
 
 gen_data's weak rectification estimates, for every rectified frame pair, an essential matrix
 from the images; its decomposition gives the direction of the translation too (`_trans.txt`,
@@ -9,8 +9,9 @@ pose network's translation towards that direction:
   prior = sum_k valid_k * (1 - cos(t_k, d_k)) / max(sum_k valid_k, 1)
 
 over the batch's egomotion vectors k, where d_k is the unit direction (zero where unknown:
-valid_k = |d_k| > 0.5). It ignores the translation's length (which the essential matrix does not
-give and the photometric loss sets), and it is bounded (at most 2 per pair), so a wrong estimate
+valid_k = |d_k| > 0.5). It ignores the translation's length (the essential matrix alone gives
+none; the photometric loss sets it, or with_estimated_translations takes gen_data's triangulated
+one), and it is bounded (at most 2 per pair), so a wrong estimate
 (a mismatched pair, a reversed cheirality) pulls no harder than a right one.
 """
 
@@ -58,3 +59,28 @@ def with_estimated_directions(egomotion: tf.Tensor, directions: tf.Tensor) -> tf
   valid = tf.cast(tf.norm(d, axis=-1, keepdims=True) > 0.5, t.dtype)
   length = tf.sqrt(tf.reduce_sum(tf.square(t), axis=-1, keepdims=True) + NORM_EPSILON ** 2)
   return tf.concat([valid * length * d + (1.0 - valid) * t, r], axis=-1)
+
+
+def with_estimated_translations(egomotion: tf.Tensor, directions: tf.Tensor,
+                                lengths: tf.Tensor) -> tf.Tensor:
+  """The egomotion with each known translation put in place of the network's.
+
+  LossConfig.translation_length='estimated': where d_k and l_k are known (|d_k| > 0.5, l_k > 0)
+  the translation used is l_k d_k, from the images alone; where only d_k is known, |t_k| d_k
+  (with_estimated_directions); elsewhere the network's t_k. The rotation is the network's.
+
+  Args:
+    egomotion: float32 [B, S-1, 6].
+    directions: float32 [B, S-1, 3], unit directions, zero where unknown.
+    lengths: float32 [B, S-1], zero where unknown.
+
+  Returns:
+    float32 [B, S-1, 6].
+  """
+  directed = with_estimated_directions(egomotion, directions)
+  t, r = directed[..., :3], directed[..., 3:]
+  d = tf.cast(directions, t.dtype)
+  size = tf.cast(lengths, t.dtype)[..., tf.newaxis]
+  known = tf.cast(tf.logical_and(tf.norm(d, axis=-1, keepdims=True) > 0.5, size > 0), t.dtype)
+  return tf.concat([known * size * d + (1.0 - known) * t, r], axis=-1)
+
