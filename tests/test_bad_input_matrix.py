@@ -389,6 +389,13 @@ CASES = [
                                     '--loss_mode=bogus'], ['--loss_mode=bogus']),
     ('train-negative_steps', T, ['--data_dir={data}', '--checkpoint_dir={out}',
                                  '--train_steps=-1'], ['train_steps=-1']),
+    ('train-translation_length_without_direction', T, [
+        '--data_dir={data}', '--checkpoint_dir={out}', '--translation_length=estimated'],
+     ['translation_length=estimated', '--translation_direction=estimated']),
+    ('train-translation_lengths_missing', T, [
+        '--data_dir={data}', '--checkpoint_dir={out}', '--translation_direction=estimated',
+        '--translation_length=estimated', *TINY],
+     ['_trans.txt', '--rectify=estimated', '--translation_length=estimated'], TF),
     ('train-corrupt_strip', T, ['--data_dir={data_corrupt_strip}', '--checkpoint_dir={out}',
                                 *TINY], ['{corrupt_strip}'], TF),
     ('train-pretrained_ckpt_is_a_saved_model', T, ['--data_dir={data}', '--checkpoint_dir={out}',
