@@ -467,8 +467,9 @@ def read_translations(path: str, seq_length: int) -> np.ndarray:
   return _read_translation_rows(path, seq_length)[:, :3]
 
 
-def read_translation_lengths(path: str, seq_length: int) -> np.ndarray:
-  """Reads the lengths of `<frame_id>_trans.txt` as float64 [seq_length] (0 where unknown).
+def read_translation_lengths(path: str, seq_length: int, directions: bool = False) -> np.ndarray:
+  """Reads the lengths of `<frame_id>_trans.txt` as float64 [seq_length] (0 where unknown);
+  with directions, the whole rows [seq_length, 4] (direction, length) from the one read.
 
   Raises:
     FormatError: as read_translations, or a file of directions only (written before gen_data
@@ -478,7 +479,7 @@ def read_translation_lengths(path: str, seq_length: int) -> np.ndarray:
   if t.shape[1] != 4:
     raise FormatError(f'{path}: directions only, no translation lengths (written by an older '
                       f'gen_data); {_TRANSLATIONS_FIX}')
-  return t[:, 3]
+  return t if directions else t[:, 3]
 
 
 # Lists name files, so they are encoded as the file names themselves are (os.fsencode: UTF-8

@@ -63,7 +63,7 @@ def translation_prior_directions(directions: np.ndarray) -> np.ndarray:
   d = np.asarray(directions, dtype=np.float64)
   seq = d.shape[0]
   middle = seq // 2  # gen_data's target position (gen_data/snippets.py: target_position)
-  out = np.zeros((seq - 1, 3), np.float32)
+  out = np.zeros((seq - 1,) + d.shape[1:], np.float32)
   out[middle - 1] = -d[middle - 1]
   if middle + 1 < seq:
     out[middle] = d[middle + 1]
@@ -73,8 +73,8 @@ def translation_prior_directions(directions: np.ndarray) -> np.ndarray:
 def translation_prior_lengths(lengths: np.ndarray) -> np.ndarray:
   """Per egomotion vector, its translation length, from `_trans.txt`'s lengths.
 
-  As translation_prior_directions: vector k = m - 1 has |t_m,m-1|, vector k = m has
-  |t_m,m+1| (a length is the same either way round); the others 0 (unknown).
+  As translation_prior_directions (the same frames, no sign: a length is the same either way
+  round); the others 0 (unknown).
 
   Args:
     lengths: float [S] (0 where unknown; the middle's 0).
@@ -82,14 +82,7 @@ def translation_prior_lengths(lengths: np.ndarray) -> np.ndarray:
   Returns:
     float32 [S-1].
   """
-  lengths = np.asarray(lengths, dtype=np.float64)
-  seq = lengths.shape[0]
-  middle = seq // 2
-  out = np.zeros(seq - 1, np.float32)
-  out[middle - 1] = lengths[middle - 1]
-  if middle + 1 < seq:
-    out[middle] = lengths[middle + 1]
-  return out
+  return np.abs(translation_prior_directions(np.asarray(lengths, np.float64)[:, np.newaxis]))[:, 0]
 
 
 def load_translation_priors(config: DataConfig, lengths: bool = False):
@@ -104,10 +97,12 @@ def load_translation_priors(config: DataConfig, lengths: bool = False):
   for folder, frame_id in read_entries(config):
     path = data_format.translations_path(config.data_dir, folder, frame_id)
     try:
-      directions = data_format.read_translations(path, config.seq_length)
       if lengths:
-        sizes.append(translation_prior_lengths(
-            data_format.read_translation_lengths(path, config.seq_length)))
+        rows = data_format.read_translation_lengths(path, config.seq_length, directions=True)
+        directions = rows[:, :3]
+        sizes.append(translation_prior_lengths(rows[:, 3]))
+      else:
+        directions = data_format.read_translations(path, config.seq_length)
     except data_format.FormatError as e:
       reader_flags = ('--translation_length=estimated' if lengths else
                       '--translation_prior_weight or --translation_direction=estimated')
